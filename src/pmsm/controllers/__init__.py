@@ -1,0 +1,8 @@
+"""Controllers: each module provides :class:`pmsm.plugins.Controller` records; ``CONTROLLERS`` maps CLI names."""
+
+from pmsm.controllers.pi import ORACLE, PI
+from pmsm.plugins import Controller
+
+CONTROLLERS: dict[str, Controller] = {c.name: c for c in (PI, ORACLE)}
+
+__all__ = ["CONTROLLERS", "Controller"]

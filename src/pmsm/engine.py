@@ -1,0 +1,250 @@
+"""The closed-loop Monte Carlo engine: plant -> estimator -> controller, compiled and batched.
+
+Time convention (NOTES.md): at sample ``t`` the controller sees the belief ``x(t|t)`` and outputs
+``u_t`` (the engine then applies the voltage limit); the plant moves to ``x_{t+1}``; the sensor gives
+``y_{t+1}``; the estimator predicts with ``u_t`` and updates with ``y_{t+1}``. The prior is ``x(0|0)``;
+a first sample ``y_0`` is also taken, for estimators that use the currents as inputs.
+
+For each combination of plug-ins (:mod:`pmsm.plugins`), :func:`kernels` compiles one single-run loop,
+closing over the plug-ins' functions, and a batch kernel over a slice of Monte Carlo runs that releases
+the GIL, so :func:`run_parallel` spreads slices over threads. (numba's ``prange`` cannot take the
+plug-ins' ``NamedTuple`` parameters, hence threads.) Run ``i`` draws all its randomness from its own stream keyed by ``(seed, i)``
+(:mod:`pmsm.rng`), so results do not depend on batch size, chunking or threads. No trajectory is kept
+in a batch: each run accumulates its metrics (:data:`METRICS`) as it goes. A run whose truth, belief or
+covariance becomes non-finite stops there and is flagged ``diverged``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from concurrent.futures import ThreadPoolExecutor
+from functools import cache
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numba import njit
+
+from pmsm.inverter import saturate
+from pmsm.linalg import chol_solve_quad
+from pmsm.plugins import Controller, Estimator, Plant
+from pmsm.rng import PLANT, new_stream, normals
+from pmsm.transforms import wrap_angle
+
+__all__ = ["METRICS", "TRAJECTORY", "Kernels", "LoopSpec", "kernels", "offline_kernel", "run_parallel"]
+
+#: Columns of the per-run metrics array filled by the batch kernel.
+METRICS = (
+    "speed_loss",  # J_omega = sum_{t=1..N} (omega_t - omega_bar)^2
+    "input_energy",  # J_u = sum_{t=0..N-1} |u_t|^2
+    "rmse_omega",  # over t = 1..N, estimate x(t|t) against the truth
+    "rmse_theta",  # wrapped
+    "nees_mean",  # mean over t = 1..N of e' P^-1 e over the estimated states
+    "nis_mean",
+    "omega_tail_mean",  # mean true omega over the last quarter of the horizon
+    "wrong_direction",  # 1.0 if omega_tail_mean has the opposite sign to omega_bar
+    "diverged",  # 1.0 if a non-finite value appeared
+    "steps",  # steps completed
+)
+M = {name: k for k, name in enumerate(METRICS)}
+
+#: Columns of a recorded trajectory (row t: truth x_t, belief x(t|t), input u_t, NIS of the update at t).
+TRAJECTORY = (
+    "t", "i_alpha", "i_beta", "omega", "theta",
+    "i_alpha_hat", "i_beta_hat", "omega_hat", "theta_hat",
+    "var_i_alpha", "var_i_beta", "var_omega", "var_theta", "cov_omega_theta",
+    "u_alpha", "u_beta", "nis",
+)  # fmt: skip
+
+
+class LoopSpec(NamedTuple):
+    """What a closed loop is made of (hashable: one compilation per distinct spec)."""
+
+    plant: Plant
+    estimator: Estimator
+    controller: Controller
+
+
+class Kernels(NamedTuple):
+    run_one: object  # (pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, run, ew, cw, out_metrics, traj, record)
+    run_batch: object  # (pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs, ew, cw, out_metrics)
+
+
+@cache
+def kernels(spec: LoopSpec) -> Kernels:
+    """Compile the single-run and batch kernels of one plug-in combination (cached per process)."""
+    plant_step = spec.plant.step
+    plant_measure = spec.plant.measure
+    n_noise = spec.plant.n_noise
+    est_init = spec.estimator.init
+    est_step = spec.estimator.step
+    nees_start = spec.estimator.nees_start
+    ctrl_init = spec.controller.init
+    ctrl_step = spec.controller.step
+
+    @njit
+    def run_one(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, run, ew, cw, out, traj, record):
+        st = new_stream(seed, run, PLANT)
+        z = np.empty(max(n_noise, 6))
+        x = np.empty(4)
+        x_next = np.empty(4)
+        y = np.empty(2)
+        u = np.zeros(2)
+        xh = np.empty(4)
+        Ph = np.empty((4, 4))
+        err = np.empty(4)
+        L = np.empty((4, 4))
+        wv = np.empty(4)
+        co = pp.co
+        # truth x_0 ~ N(x0, P0) and the first sample y_0
+        normals(st, z[:6])
+        for i in range(4):
+            x[i] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
+        x[3] = wrap_angle(x[3])
+        plant_measure(pp, x, z[4:6], y)
+        est_init(ep, x0, P0, y, xh, Ph, ew)
+        ctrl_init(cp, cw)
+        J_w = 0.0
+        J_u = 0.0
+        se_w = 0.0
+        se_th = 0.0
+        s_nees = 0.0
+        n_nees = 0
+        s_nis = 0.0
+        tail = 0.0
+        tail_start = n_steps - n_steps // 4
+        nis = math.nan
+        diverged = False
+        t = 0
+        while t < n_steps:
+            ctrl_step(cp, cw, xh, Ph, x, omega_bar, u)
+            saturate(co, u)
+            if record:
+                _record_row(traj, t, co.dt, x, xh, Ph, u, nis)
+            J_u += u[0] * u[0] + u[1] * u[1]
+            normals(st, z)
+            plant_step(pp, x, u, z, x_next, y)
+            x[:] = x_next
+            x[3] = wrap_angle(x[3])
+            nis = est_step(ep, xh, Ph, ew, u, y)
+            t += 1
+            chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
+            for i in range(4):
+                chk += Ph[i, i] + Ph[i, 3]
+            if not math.isfinite(chk + u[0] + u[1]):
+                diverged = True
+                break
+            dw = x[2] - omega_bar
+            J_w += dw * dw
+            for i in range(4):
+                err[i] = xh[i] - x[i]
+            err[3] = wrap_angle(err[3])
+            se_w += err[2] * err[2]
+            se_th += err[3] * err[3]
+            q = chol_solve_quad(Ph, err, nees_start, L, wv)
+            if math.isfinite(q):
+                s_nees += q
+                n_nees += 1
+            s_nis += nis
+            if t >= tail_start:
+                tail += x[2]
+        if record:
+            u[:] = math.nan
+            _record_row(traj, t, co.dt, x, xh, Ph, u, nis)
+        n = max(t, 1)
+        tail_n = max(t - tail_start + 1, 1) if t >= tail_start else 1
+        out[0] = J_w
+        out[1] = J_u
+        out[2] = math.sqrt(se_w / n)
+        out[3] = math.sqrt(se_th / n)
+        out[4] = s_nees / n_nees if n_nees > 0 else math.nan
+        out[5] = s_nis / n
+        out[6] = tail / tail_n
+        out[7] = 1.0 if (not diverged and out[6] * omega_bar < 0.0) else 0.0
+        out[8] = 1.0 if diverged else 0.0
+        out[9] = t
+
+    @njit(nogil=True)
+    def run_batch(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs, ew_size, cw_size, out):
+        no_traj = np.empty((0, len(TRAJECTORY)))
+        for k in range(runs.shape[0]):
+            ew = np.zeros(ew_size)
+            cw = np.zeros(cw_size)
+            run_one(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs[k], ew, cw, out[k], no_traj, False)
+
+    return Kernels(run_one, run_batch)
+
+
+def default_threads() -> int:
+    return max(1, int(numba.config.NUMBA_NUM_THREADS))
+
+
+def run_parallel(
+    k: Kernels,
+    args_before_runs: tuple,
+    runs: np.ndarray,
+    args_after_runs: tuple,
+    out: np.ndarray,
+    threads: int | None = None,
+) -> None:
+    """Run ``k.run_batch`` over ``runs`` split into contiguous slices, one per thread.
+
+    Each run writes only its own row of ``out``, and its noise depends only on ``(seed, run)``, so the
+    split changes nothing in the results.
+    """
+    n = runs.shape[0]
+    threads = min(threads or default_threads(), n)
+    if threads <= 1:
+        k.run_batch(*args_before_runs, runs, *args_after_runs, out)
+        return
+    bounds = np.linspace(0, n, threads + 1).astype(int)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        futures = [
+            pool.submit(k.run_batch, *args_before_runs, runs[lo:hi], *args_after_runs, out[lo:hi])
+            for lo, hi in itertools.pairwise(bounds)
+            if hi > lo
+        ]
+        for f in futures:
+            f.result()
+
+
+@njit(cache=True, inline="always")
+def _record_row(traj, t, dt, x, xh, Ph, u, nis) -> None:
+    r = traj[t]
+    r[0] = t * dt
+    for i in range(4):
+        r[1 + i] = x[i]
+        r[5 + i] = xh[i]
+        r[9 + i] = Ph[i, i]
+    r[13] = Ph[2, 3]
+    r[14] = u[0]
+    r[15] = u[1]
+    r[16] = nis
+
+
+@cache
+def offline_kernel(estimator: Estimator):
+    """Compile a loop that runs ``estimator`` over recorded ``y`` (N, 2) and ``u`` (N, 2).
+
+    Row ``k`` holds ``y_k`` and the ``u_k`` applied from ``k`` to ``k + 1``. The filter starts at
+    ``x(0|0)`` = the prior (``y_0`` goes to ``init`` for estimators that use it) and processes
+    ``(u_{k-1}, y_k)`` for ``k >= 1``. Returns the beliefs ``xh`` (N, 4), ``Ph`` (N, 4, 4) and NIS (N,).
+    """
+    est_init = estimator.init
+    est_step = estimator.step
+
+    @njit
+    def run(ep, x0, P0, y, u, ew, xh_out, Ph_out, nis_out):
+        xh = np.empty(4)
+        Ph = np.empty((4, 4))
+        est_init(ep, x0, P0, y[0], xh, Ph, ew)
+        xh_out[0] = xh
+        Ph_out[0] = Ph
+        nis_out[0] = math.nan
+        for k in range(1, y.shape[0]):
+            nis_out[k] = est_step(ep, xh, Ph, ew, u[k - 1], y[k])
+            xh_out[k] = xh
+            Ph_out[k] = Ph
+
+    return run

@@ -1,0 +1,149 @@
+"""The reduced-order 2-state EKF of section 1.2.1: state ``[omega, theta]``, currents as measured inputs.
+
+On receiving ``y_{t+1}`` with ``u_t`` and the previous sample ``y_t``:
+
+1. update ``[omega_t, theta_t]`` with the observation (9) written as the back-EMF
+   ``z = y_{t+1} - a y_t - c u_t = b omega_t [sin theta_t, -cos theta_t] + n_z``;
+2. predict ``[omega_{t+1}, theta_{t+1}]`` with model (8) driven by the measured currents ``y_t``.
+
+Noise (the project's choice, NOTES.md asks to state it). The exact ``n_z = w_i,t + v_{t+1} - a v_t`` is
+correlated with ``n_z`` of the next step (through ``v_{t+1}``, covariance ``-a R``) and with the
+prediction noise (the measured ``y_t`` that drives (8) carries ``v_t``). Modelling that exactly means
+carrying ``v_t`` as a state, which is the 4-state filter again. This filter uses the white
+approximation with the right marginal variances instead:
+
+- ``R_z = Q_ii + (1 + a^2) R`` (process noise on the currents plus both sensor samples);
+- ``Q_red = Q[2:, 2:] + G R G'`` with ``G = d(8)/d i = [e (-sin theta), e cos theta; 0, 0]``, the
+  sensor noise on the currents that drive (8).
+
+The belief it publishes is the measured currents ``y_t`` (zero variance) and ``[omega, theta]`` with their
+2x2 covariance; NEES is taken over ``[omega, theta]`` only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from pmsm.linalg import inv2
+from pmsm.params import Coeffs, DriveConfig, coeffs
+from pmsm.plugins import Estimator
+from pmsm.transforms import wrap_angle
+
+__all__ = ["REDUCED_EKF", "ReducedEKFParams"]
+
+
+class ReducedEKFParams(NamedTuple):
+    co: Coeffs
+    Q_red: np.ndarray  # (2, 2) process noise on [omega, theta], without the current-noise part
+    R_z: np.ndarray  # (2, 2) covariance of the back-EMF observation
+    R: np.ndarray  # (2, 2) sensor noise on the currents driving (8)
+
+
+def make_params(config: DriveConfig) -> ReducedEKFParams:
+    co = coeffs(config)
+    Q = config.noise.Q_array
+    R = config.noise.R_array
+    return ReducedEKFParams(co, Q[2:, 2:].copy(), Q[:2, :2] + (1.0 + co.a**2) * R, R)
+
+
+@njit(cache=True)
+def reduced_init(p: ReducedEKFParams, x0, P0, y0, xh, Ph, ws) -> None:
+    xh[0] = y0[0]
+    xh[1] = y0[1]
+    xh[2] = x0[2]
+    xh[3] = wrap_angle(x0[3])
+    Ph[:, :] = 0.0
+    Ph[2:, 2:] = P0[2:, 2:]
+
+
+@njit(cache=True)
+def reduced_step(p: ReducedEKFParams, xh, Ph, ws, u, y) -> float:
+    co = p.co
+    w = xh[2]
+    th = xh[3]
+    p00, p01, p11 = Ph[2, 2], Ph[2, 3], Ph[3, 3]
+    # --- update [omega_t, theta_t] with z_{t+1}
+    s = math.sin(th)
+    c = math.cos(th)
+    z0 = y[0] - co.a * xh[0] - co.c * u[0]
+    z1 = y[1] - co.a * xh[1] - co.c * u[1]
+    r0 = z0 - co.b * w * s
+    r1 = z1 + co.b * w * c
+    C00, C01 = co.b * s, co.b * w * c
+    C10, C11 = -co.b * c, co.b * w * s
+    # PC' (2x2) and S = C P C' + R_z
+    PC00 = p00 * C00 + p01 * C01
+    PC01 = p00 * C10 + p01 * C11
+    PC10 = p01 * C00 + p11 * C01
+    PC11 = p01 * C10 + p11 * C11
+    S00 = C00 * PC00 + C01 * PC10 + p.R_z[0, 0]
+    S01 = C00 * PC01 + C01 * PC11 + p.R_z[0, 1]
+    S11 = C10 * PC01 + C11 * PC11 + p.R_z[1, 1]
+    i00, i01, i10, i11, _ = inv2(S00, S01, S01, S11)
+    nis = r0 * (i00 * r0 + i01 * r1) + r1 * (i10 * r0 + i11 * r1)
+    K00 = PC00 * i00 + PC01 * i10
+    K01 = PC00 * i01 + PC01 * i11
+    K10 = PC10 * i00 + PC11 * i10
+    K11 = PC10 * i01 + PC11 * i11
+    w += K00 * r0 + K01 * r1
+    th += K10 * r0 + K11 * r1
+    # Joseph form (I - K C) P (I - K C)' + K R_z K'
+    M00 = 1.0 - (K00 * C00 + K01 * C10)
+    M01 = -(K00 * C01 + K01 * C11)
+    M10 = -(K10 * C00 + K11 * C10)
+    M11 = 1.0 - (K10 * C01 + K11 * C11)
+    T00 = M00 * p00 + M01 * p01
+    T01 = M00 * p01 + M01 * p11
+    T10 = M10 * p00 + M11 * p01
+    T11 = M10 * p01 + M11 * p11
+    Rz = p.R_z
+    KR00 = K00 * Rz[0, 0] + K01 * Rz[1, 0]
+    KR01 = K00 * Rz[0, 1] + K01 * Rz[1, 1]
+    KR10 = K10 * Rz[0, 0] + K11 * Rz[1, 0]
+    KR11 = K10 * Rz[0, 1] + K11 * Rz[1, 1]
+    p00 = T00 * M00 + T01 * M01 + KR00 * K00 + KR01 * K01
+    p01 = T00 * M10 + T01 * M11 + KR00 * K10 + KR01 * K11
+    p11 = T10 * M10 + T11 * M11 + KR10 * K10 + KR11 * K11
+    # --- predict with model (8) driven by the measured currents y_t
+    s = math.sin(th)
+    c = math.cos(th)
+    ia = xh[0]
+    ib = xh[1]
+    A00 = co.d
+    A01 = -co.e * (ib * s + ia * c)
+    A10 = co.dt
+    w_next = co.d * w + co.e * (ib * c - ia * s)
+    th_next = th + co.dt * w
+    # A P A' + Q_red + G R G'
+    g0 = -co.e * s
+    g1 = co.e * c
+    GRG = g0 * (p.R[0, 0] * g0 + p.R[0, 1] * g1) + g1 * (p.R[1, 0] * g0 + p.R[1, 1] * g1)
+    AP00 = A00 * p00 + A01 * p01
+    AP01 = A00 * p01 + A01 * p11
+    n00 = AP00 * A00 + AP01 * A01 + p.Q_red[0, 0] + GRG
+    n01 = AP00 * A10 + AP01 + p.Q_red[0, 1]
+    n11 = A10 * (A10 * p00 + p01) + (A10 * p01 + p11) + p.Q_red[1, 1]
+    Ph[2, 2] = n00
+    Ph[2, 3] = n01
+    Ph[3, 2] = n01
+    Ph[3, 3] = n11
+    xh[0] = y[0]
+    xh[1] = y[1]
+    xh[2] = w_next
+    xh[3] = wrap_angle(th_next)
+    return nis
+
+
+REDUCED_EKF = Estimator(
+    name="reduced-ekf",
+    description="2-state EKF on [omega, theta] with measured currents as inputs (section 1.2.1)",
+    init=reduced_init,
+    step=reduced_step,
+    make_params=make_params,
+    work_size=lambda params: 1,
+    nees_start=2,
+)

@@ -1,0 +1,80 @@
+"""Small dense linear algebra for the compiled kernels (n <= 6), allocation-free.
+
+Written as explicit loops over caller-provided arrays so that a filter step allocates nothing; numba
+unrolls and vectorises them well at these sizes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["chol_solve_quad", "inv2", "sandwich_add", "symmetrize"]
+
+
+@njit(cache=True, inline="always")
+def sandwich_add(A: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """``out = A P A' + Q`` for square ``A``, ``P``; ``tmp`` is scratch of the same shape."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += A[i, k] * P[k, j]
+            tmp[i, j] = s
+    for i in range(n):
+        for j in range(i, n):
+            s = Q[i, j]
+            for k in range(n):
+                s += tmp[i, k] * A[j, k]
+            out[i, j] = s
+            out[j, i] = s
+
+
+@njit(cache=True, inline="always")
+def symmetrize(P: np.ndarray) -> None:
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = s
+            P[j, i] = s
+
+
+@njit(cache=True, inline="always")
+def inv2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, float, float]:
+    """Inverse of ``[[a, b], [c, d]]`` and its determinant."""
+    det = a * d - b * c
+    r = 1.0 / det
+    return d * r, -b * r, -c * r, a * r, det
+
+
+@njit(cache=True)
+def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: np.ndarray) -> float:
+    """``e' P^-1 e`` over the trailing block ``[start:, start:]`` by Cholesky; NaN if not PD.
+
+    ``L`` (n x n) and ``w`` (n,) are scratch.
+    """
+    n = P.shape[0]
+    for j in range(start, n):
+        s = P[j, j]
+        for k in range(start, j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return math.nan
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = P[i, j]
+            for k in range(start, j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    q = 0.0  # forward substitution L w = e, then e' P^-1 e = |w|^2
+    for i in range(start, n):
+        s = e[i]
+        for k in range(start, i):
+            s -= L[i, k] * w[k]
+        w[i] = s / L[i, i]
+        q += w[i] * w[i]
+    return q

@@ -1,0 +1,92 @@
+"""Aggregates over Monte Carlo runs: means with standard errors, quantiles, rates with Wilson intervals.
+
+The loss of a run is ``L = J_omega + q J_u`` with ``J_omega = sum_{t=1..N} (omega_t - omega_bar)^2`` and
+``J_u = sum_{t=0..N-1} |u_t|^2`` (NOTES.md, "Control"). Loss statistics are taken over the runs that did
+not diverge; the diverged runs are counted beside them, never silently dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+__all__ = ["Rate", "mean_sem", "summarize", "wilson_interval"]
+
+
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a binomial rate ``k / n`` (Wilson 1927); ``(nan, nan)`` for ``n = 0``."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class Rate:
+    count: int
+    n: int
+
+    @property
+    def rate(self) -> float:
+        return self.count / self.n if self.n else math.nan
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        return wilson_interval(self.count, self.n)
+
+
+def mean_sem(v: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error of the mean (NaN-free input); ``sem`` is NaN for fewer than 2 values."""
+    v = np.asarray(v, dtype=float)
+    if v.size == 0:
+        return (math.nan, math.nan)
+    sem = float(np.std(v, ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
+    return (float(np.mean(v)), sem)
+
+
+def summarize(per_run: dict[str, np.ndarray], q: float) -> dict[str, object]:
+    """Aggregate per-run metrics (as returned by :func:`pmsm.simulation.run_study`) into one record."""
+    diverged = per_run["diverged"].astype(bool)
+    ok = ~diverged
+    n = int(diverged.size)
+    loss = per_run["loss"][ok]
+    loss_mean, loss_sem = mean_sem(loss)
+    speed_mean, speed_sem = mean_sem(per_run["speed_loss"][ok])
+    wrong = Rate(int(per_run["wrong_direction"][ok].sum()), int(ok.sum()))
+
+    def _finite_mean(name: str) -> float:
+        v = per_run[name][ok]
+        v = v[np.isfinite(v)]
+        return float(np.mean(v)) if v.size else math.nan
+
+    # RMSE over the whole study: root of the mean of the per-run mean squared errors
+    def _pooled_rmse(name: str) -> float:
+        v = per_run[name][ok]
+        return float(np.sqrt(np.mean(v**2))) if v.size else math.nan
+
+    return {
+        "runs": n,
+        "loss_mean": loss_mean,
+        "loss_sem": loss_sem,
+        "loss_median": float(np.median(loss)) if loss.size else math.nan,
+        "loss_p95": float(np.percentile(loss, 95)) if loss.size else math.nan,
+        "speed_loss_mean": speed_mean,
+        "speed_loss_sem": speed_sem,
+        "input_energy_mean": _finite_mean("input_energy"),
+        "q": q,
+        "wrong_direction": wrong.count,
+        "wrong_direction_rate": wrong.rate,
+        "wrong_direction_ci95": list(wrong.ci95),
+        "diverged": int(diverged.sum()),
+        "rmse_omega": _pooled_rmse("rmse_omega"),
+        "rmse_theta": _pooled_rmse("rmse_theta"),
+        "nees_mean": _finite_mean("nees_mean"),
+        "nis_mean": _finite_mean("nis_mean"),
+    }

@@ -1,0 +1,210 @@
+"""Drive parameters: the physical motor, the Gaussian noise model (4) and the voltage limit.
+
+The user-facing layer is a set of validated pydantic models. The compiled kernels never see them: they
+get :class:`Coeffs`, a flat ``NamedTuple`` of floats (numba passes it by value), derived by
+:func:`coeffs`. The discrete coefficients ``a``..``e`` of model (3) are always computed from the physical
+parameters, never typed in (NOTES.md, "Numbers").
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+__all__ = [
+    "Coeffs",
+    "DriveConfig",
+    "MotorParams",
+    "NoiseModel",
+    "VoltageLimit",
+    "coeffs",
+    "default_drive",
+    "psd_factor",
+]
+
+
+class MotorParams(BaseModel):
+    """Physical parameters of the PMSM (section 1, test system of section 1.3 by default).
+
+    ``Ls`` is the inductance the surface-magnet model (1)/(3) uses. ``Ld`` and ``Lq`` (default ``Ls``)
+    are used by the salient d-q plant only, so a salient truth can be simulated against a surface-model
+    estimator.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    Rs: float = Field(0.28, gt=0, description="stator resistance [ohm]")
+    Ls: float = Field(0.003465, gt=0, description="stator inductance [H]")
+    Ld: float | None = Field(None, gt=0, description="d-axis inductance [H] (salient plant), default Ls")
+    Lq: float | None = Field(None, gt=0, description="q-axis inductance [H] (salient plant), default Ls")
+    Psi_pm: float = Field(0.1989, gt=0, description="permanent-magnet flux [Wb]")
+    kp: float = Field(1.5, gt=0, description="Park constant")
+    p: float = Field(4.0, gt=0, description="number of pole pairs")
+    J: float = Field(0.04, gt=0, description="moment of inertia [kg m^2]")
+    B: float = Field(0.0, ge=0, description="viscous friction [N m s]")
+    dt: float = Field(125e-6, gt=0, description="sampling period [s]")
+
+    @property
+    def L_d(self) -> float:
+        return self.Ls if self.Ld is None else self.Ld
+
+    @property
+    def L_q(self) -> float:
+        return self.Ls if self.Lq is None else self.Lq
+
+
+def _as_square(value: object, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 1:
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must be a {n}x{n} matrix or its {n} diagonal entries, got shape {arr.shape}")
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ValueError(f"{name} must be a {n}x{n} matrix or its {n} diagonal entries, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has non-finite entries")
+    if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-14):
+        raise ValueError(f"{name} must be symmetric")
+    return arr
+
+
+def check_covariance(value: object, n: int, name: str, definite: bool) -> np.ndarray:
+    """Return ``value`` as an ``n x n`` symmetric PSD (or PD) array or raise ``ValueError`` saying why."""
+    arr = _as_square(value, n, name)
+    eig = np.linalg.eigvalsh(arr)
+    scale = max(float(np.max(np.abs(eig))), 1e-300)
+    if definite and eig[0] <= 1e-12 * scale:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {eig[0]:.3g})")
+    if not definite and eig[0] < -1e-12 * scale:
+        raise ValueError(f"{name} must be positive semi-definite (smallest eigenvalue {eig[0]:.3g})")
+    return arr
+
+
+class NoiseModel(BaseModel):
+    """Gaussian model (4): process noise Q on x = [i_alpha, i_beta, omega, theta], sensor noise R on y."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    Q: list[list[float]] = Field(
+        default_factory=lambda: np.diag([0.0013, 0.0013, 5e-6, 1e-10]).tolist(),
+        description="4x4 process-noise covariance (PSD); a list of 4 numbers means a diagonal",
+    )
+    R: list[list[float]] = Field(
+        default_factory=lambda: np.diag([0.0006, 0.0006]).tolist(),
+        description="2x2 measurement-noise covariance (PD); a list of 2 numbers means a diagonal",
+    )
+
+    @field_validator("Q", mode="before")
+    @classmethod
+    def _check_Q(cls, v: object) -> list[list[float]]:
+        return check_covariance(v, 4, "Q", definite=False).tolist()
+
+    @field_validator("R", mode="before")
+    @classmethod
+    def _check_R(cls, v: object) -> list[list[float]]:
+        return check_covariance(v, 2, "R", definite=True).tolist()
+
+    @property
+    def Q_array(self) -> np.ndarray:
+        return np.array(self.Q, dtype=float)
+
+    @property
+    def R_array(self) -> np.ndarray:
+        return np.array(self.R, dtype=float)
+
+
+class VoltageLimit(BaseModel):
+    """The inverter limit: the circle |u| <= u_max (default 100 V) or the box |u_alpha|, |u_beta| <= u_max."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: Literal["circle", "box"] = "circle"
+    u_max: float | None = Field(None, gt=0, description="radius (circle) or half-width (box) [V]")
+
+    @property
+    def value(self) -> float:
+        if self.u_max is not None:
+            return self.u_max
+        return 100.0 if self.kind == "circle" else 50.0
+
+
+class DriveConfig(BaseModel):
+    """Everything that defines the drive: motor, noise, voltage limit and load torque."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    motor: MotorParams = Field(default_factory=MotorParams)
+    noise: NoiseModel = Field(default_factory=NoiseModel)
+    limit: VoltageLimit = Field(default_factory=VoltageLimit)
+    T_L: float = Field(0.0, description="load torque [N m] applied to the plant (the estimators assume 0)")
+
+    @model_validator(mode="after")
+    def _check_stable_discretisation(self) -> DriveConfig:
+        m = self.motor
+        for L, name in ((m.Ls, "Ls"), (m.L_d, "Ld"), (m.L_q, "Lq")):
+            if m.Rs * m.dt / L >= 2.0:
+                raise ValueError(
+                    f"Rs*dt/{name} = {m.Rs * m.dt / L:.3g} >= 2: the Euler discretisation is unstable; reduce dt"
+                )
+        return self
+
+
+class Coeffs(NamedTuple):
+    """Flat, numba-friendly coefficients of the discrete models (names as in the system description)."""
+
+    a: float  # 1 - Rs dt / Ls
+    b: float  # Psi_pm dt / Ls
+    c: float  # dt / Ls
+    d: float  # 1 - B dt / J
+    e: float  # dt kp p^2 Psi_pm / J
+    dt: float
+    Rs: float
+    Ls: float
+    Ld: float
+    Lq: float
+    Psi_pm: float
+    kp: float
+    p: float
+    J: float
+    B: float
+    load: float  # p dt / J: coefficient of T_L in the omega equation
+    u_max: float
+    limit_box: float  # 1.0 for the box limit, 0.0 for the circle
+
+
+def coeffs(config: DriveConfig) -> Coeffs:
+    """Derive the discrete coefficients a..e (and the rest) from the physical parameters."""
+    m = config.motor
+    return Coeffs(
+        a=1.0 - m.Rs * m.dt / m.Ls,
+        b=m.Psi_pm * m.dt / m.Ls,
+        c=m.dt / m.Ls,
+        d=1.0 - m.B * m.dt / m.J,
+        e=m.dt * m.kp * m.p**2 * m.Psi_pm / m.J,
+        dt=m.dt,
+        Rs=m.Rs,
+        Ls=m.Ls,
+        Ld=m.L_d,
+        Lq=m.L_q,
+        Psi_pm=m.Psi_pm,
+        kp=m.kp,
+        p=m.p,
+        J=m.J,
+        B=m.B,
+        load=m.p * m.dt / m.J,
+        u_max=config.limit.value,
+        limit_box=1.0 if config.limit.kind == "box" else 0.0,
+    )
+
+
+def psd_factor(S: np.ndarray) -> np.ndarray:
+    """A factor F with F F' = S for a symmetric PSD S (eigen-decomposition, so singular S works)."""
+    w, V = np.linalg.eigh(np.asarray(S, dtype=float))
+    return np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
+
+
+def default_drive() -> DriveConfig:
+    """The test system of section 1.3 with the circle limit |u| <= 100 V."""
+    return DriveConfig()

@@ -1,0 +1,67 @@
+"""The plug-in contracts that let any estimator run with any controller and plant, unedited engine.
+
+A plug-in is a small frozen record of compiled (numba) pure functions plus a Python factory for their
+parameters. The engine (:mod:`pmsm.engine`) closes over the functions and compiles one closed loop per
+combination; it never looks inside a plug-in's parameters or work arrays.
+
+Shared signals, all ``float64``:
+
+- ``x`` (4,), the true state ``[i_alpha, i_beta, omega, theta]``; ``u`` (2,) the input.
+- The *belief* every estimator publishes after each step: ``xh`` (4,) the mean and ``Ph`` (4, 4) the
+  covariance, in the same state order. An estimator that treats the currents as measured inputs (the
+  reduced EKF) publishes the measured currents with zero variance, so controllers always find the
+  currents they need in ``xh[:2]``.
+- ``ws`` (``work_size``,) a per-run work array owned by the plug-in (square-root factors, particles,
+  integrator states), zero-initialised by the engine.
+
+Contracts::
+
+    Plant.step(pp, x, u, z, x_next, y)          # z: n_noise standard normals for this step
+    Plant.measure(pp, x, z2, y)                 # y = [i_alpha, i_beta] + sensor noise
+    Estimator.init(ep, x0, P0, y0, xh, Ph, ws)  # x(0|0) from the prior; y0 is the sample at t = 0
+    Estimator.step(ep, xh, Ph, ws, u, y) -> NIS # predict with u_t, update with y_{t+1}
+    Controller.init(cp, ws)
+    Controller.step(cp, ws, xh, Ph, x, omega_bar, u)  # writes u_t; x is for oracles only
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pmsm.params import DriveConfig
+
+__all__ = ["Controller", "Estimator", "Plant"]
+
+
+@dataclass(frozen=True)
+class Plant:
+    name: str
+    description: str
+    step: Any
+    measure: Any
+    make_params: Callable[[DriveConfig], tuple]
+    n_noise: int = 6
+
+
+@dataclass(frozen=True)
+class Estimator:
+    name: str
+    description: str
+    init: Any
+    step: Any
+    make_params: Callable[[DriveConfig], tuple]
+    work_size: Callable[[tuple], int] = lambda params: 1
+    nees_start: int = 0  # the belief's states from this index on are estimated (NEES is taken over them)
+
+
+@dataclass(frozen=True)
+class Controller:
+    name: str
+    description: str
+    init: Any
+    step: Any
+    make_params: Callable[..., tuple]  # (config, **options) -> params; raises ValueError on bad options
+    work_size: Callable[[tuple], int] = lambda params: 1
+    options: tuple[str, ...] = ()
