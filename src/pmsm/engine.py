@@ -9,8 +9,8 @@ For each combination of plug-ins (:mod:`pmsm.plugins`), :func:`kernels` compiles
 closing over the plug-ins' functions, and a batch kernel over a slice of Monte Carlo runs that releases
 the GIL, so :func:`run_parallel` spreads slices over threads. (numba's ``prange`` cannot take the
 plug-ins' ``NamedTuple`` parameters, hence threads.) Run ``i`` draws all its randomness from its own
-stream keyed by ``(seed, i)`` (:mod:`pmsm.rng`), so results do not depend on batch size, chunking or threads. No trajectory is kept
-in a batch: each run accumulates its metrics (:data:`METRICS`) as it goes. A run whose truth, belief or
+stream keyed by ``(seed, i)`` (:mod:`pmsm.rng`), so results do not depend on batch size, chunking or
+threads. No trajectory is kept in a batch: each run accumulates its metrics (:data:`METRICS`) as it goes. A run whose truth, belief or
 covariance becomes non-finite stops there and is flagged ``diverged``.
 """
 
@@ -24,9 +24,9 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numba import njit
 
 from pmsm.inverter import saturate
+from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import chol_solve_quad
 from pmsm.plugins import Controller, Estimator, Plant
 from pmsm.rng import PLANT, new_stream, normals
@@ -67,8 +67,8 @@ class LoopSpec(NamedTuple):
 
 
 class Kernels(NamedTuple):
-    run_one: object  # (pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, run, ew, cw, out_metrics, traj, record)
-    run_batch: object  # (pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs, ew, cw, out_metrics)
+    run_one: object  # (pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, run, cw, out_metrics, traj, record)
+    run_batch: object  # (pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs, cw_size, out_metrics)
 
 
 @cache
@@ -83,8 +83,8 @@ def kernels(spec: LoopSpec) -> Kernels:
     ctrl_init = spec.controller.init
     ctrl_step = spec.controller.step
 
-    @njit
-    def run_one(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, run, ew, cw, out, traj, record):
+    @kernel(cache=False)
+    def run_one(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, run, cw, out, traj, record):
         st = new_stream(seed, run, PLANT)
         z = np.empty(max(n_noise, 6))
         x = np.empty(4)
@@ -103,7 +103,7 @@ def kernels(spec: LoopSpec) -> Kernels:
             x[i] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
         x[3] = wrap_angle(x[3])
         plant_measure(pp, x, z[4:6], y)
-        est_init(ep, x0, P0, y, xh, Ph, ew)
+        ew = est_init(ep, x0, P0, y, xh, Ph)
         ctrl_init(cp, cw)
         J_w = 0.0
         J_u = 0.0
@@ -125,8 +125,9 @@ def kernels(spec: LoopSpec) -> Kernels:
             J_u += u[0] * u[0] + u[1] * u[1]
             normals(st, z)
             plant_step(pp, x, u, z, x_next, y)
-            x[:] = x_next
-            x[3] = wrap_angle(x[3])
+            for i in range(3):
+                x[i] = x_next[i]
+            x[3] = wrap_angle(x_next[3])
             nis = est_step(ep, xh, Ph, ew, u, y)
             t += 1
             chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
@@ -165,13 +166,12 @@ def kernels(spec: LoopSpec) -> Kernels:
         out[8] = 1.0 if diverged else 0.0
         out[9] = t
 
-    @njit(nogil=True)
-    def run_batch(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs, ew_size, cw_size, out):
+    @kernel(cache=False, nogil=True)
+    def run_batch(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs, cw_size, out):
         no_traj = np.empty((0, len(TRAJECTORY)))
         for k in range(runs.shape[0]):
-            ew = np.zeros(ew_size)
             cw = np.zeros(cw_size)
-            run_one(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs[k], ew, cw, out[k], no_traj, False)
+            run_one(pp, ep, cp, x0, P0, F0, omega_bar, n_steps, seed, runs[k], cw, out[k], no_traj, False)
 
     return Kernels(run_one, run_batch)
 
@@ -209,7 +209,7 @@ def run_parallel(
             f.result()
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _record_row(traj, t, dt, x, xh, Ph, u, nis) -> None:
     r = traj[t]
     r[0] = t * dt
@@ -234,11 +234,11 @@ def offline_kernel(estimator: Estimator):
     est_init = estimator.init
     est_step = estimator.step
 
-    @njit
-    def run(ep, x0, P0, y, u, ew, xh_out, Ph_out, nis_out):
+    @kernel(cache=False)
+    def run(ep, x0, P0, y, u, xh_out, Ph_out, nis_out):
         xh = np.empty(4)
         Ph = np.empty((4, 4))
-        est_init(ep, x0, P0, y[0], xh, Ph, ew)
+        ew = est_init(ep, x0, P0, y[0], xh, Ph)
         xh_out[0] = xh
         Ph_out[0] = Ph
         nis_out[0] = math.nan

@@ -9,14 +9,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from pmsm.jit import inline_kernel
 from pmsm.params import Coeffs
 
 __all__ = ["saturate"]
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def saturate(co: Coeffs, u: np.ndarray) -> None:
     """Project ``u`` (2,) onto the voltage limit, in place. A circle keeps the direction of ``u``."""
     m = co.u_max

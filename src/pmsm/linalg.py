@@ -9,31 +9,34 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-__all__ = ["chol_solve_quad", "inv2", "sandwich_add", "symmetrize"]
+from pmsm.jit import inline_kernel, kernel
+
+__all__ = ["chol_solve_quad", "inv2", "sandwich_add4", "symmetrize"]
 
 
-@njit(cache=True, inline="always")
-def sandwich_add(A: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
-    """``out = A P A' + Q`` for square ``A``, ``P``; ``tmp`` is scratch of the same shape."""
-    n = A.shape[0]
-    for i in range(n):
-        for j in range(n):
+@inline_kernel
+def sandwich_add4(A: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """``out = A P A' + Q`` for 4x4 ``A``, ``P``, ``Q`` (fixed size, so the loops unroll); ``tmp`` is 4x4 scratch.
+
+    ``out`` may alias ``P``: ``P`` is only read before ``out`` is written.
+    """
+    for i in range(4):
+        for j in range(4):
             s = 0.0
-            for k in range(n):
+            for k in range(4):
                 s += A[i, k] * P[k, j]
             tmp[i, j] = s
-    for i in range(n):
-        for j in range(i, n):
+    for i in range(4):
+        for j in range(i, 4):
             s = Q[i, j]
-            for k in range(n):
+            for k in range(4):
                 s += tmp[i, k] * A[j, k]
             out[i, j] = s
             out[j, i] = s
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def symmetrize(P: np.ndarray) -> None:
     n = P.shape[0]
     for i in range(n):
@@ -43,7 +46,7 @@ def symmetrize(P: np.ndarray) -> None:
             P[j, i] = s
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def inv2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, float, float]:
     """Inverse of ``[[a, b], [c, d]]`` and its determinant."""
     det = a * d - b * c
@@ -51,7 +54,7 @@ def inv2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, f
     return d * r, -b * r, -c * r, a * r, det
 
 
-@njit(cache=True)
+@kernel
 def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: np.ndarray) -> float:
     """``e' P^-1 e`` over the trailing block ``[start:, start:]`` by Cholesky; NaN if not PD.
 

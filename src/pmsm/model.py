@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs
 
 __all__ = [
@@ -44,7 +44,7 @@ I_ALPHA, I_BETA, OMEGA, THETA = 0, 1, 2, 3
 STATE_NAMES = ("i_alpha", "i_beta", "omega", "theta")
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def g_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: float, out: np.ndarray) -> None:
     """Model (3): ``out = g(x, u)`` (``out`` may not alias ``x``)."""
     s = math.sin(x[3])
@@ -55,7 +55,7 @@ def g_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: float,
     out[3] = x[3] + co.dt * x[2]
 
 
-@njit(cache=True)
+@kernel
 def g(co: Coeffs, x: np.ndarray, u: np.ndarray, T_L: float = 0.0) -> np.ndarray:
     """Model (3): ``x_{t+1} = g(x_t, u_t)`` (a new array)."""
     out = np.empty(4)
@@ -63,7 +63,7 @@ def g(co: Coeffs, x: np.ndarray, u: np.ndarray, T_L: float = 0.0) -> np.ndarray:
     return out
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def jacobian_A_into(co: Coeffs, x: np.ndarray, A: np.ndarray) -> None:
     """``A = dg/dx`` at ``x`` (section 1.2), written into ``A`` (4x4)."""
     s = math.sin(x[3])
@@ -86,7 +86,7 @@ def jacobian_A_into(co: Coeffs, x: np.ndarray, A: np.ndarray) -> None:
     A[3, 3] = 1.0
 
 
-@njit(cache=True)
+@kernel
 def jacobian_A(co: Coeffs, x: np.ndarray) -> np.ndarray:
     """``A = dg/dx`` at ``x`` (section 1.2)."""
     A = np.empty((4, 4))
@@ -101,7 +101,7 @@ def input_matrix(co: Coeffs) -> np.ndarray:
     return B
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def reduced_g(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float) -> tuple[float, float]:
     """Model (8): ``[omega, theta]_{t+1}`` given the currents at t."""
     return (
@@ -110,7 +110,7 @@ def reduced_g(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: fl
     )
 
 
-@njit(cache=True)
+@kernel
 def reduced_A(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float) -> np.ndarray:
     """Jacobian of model (8) in ``[omega, theta]`` (section 1.2.1)."""
     A = np.empty((2, 2))
@@ -121,13 +121,13 @@ def reduced_A(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: fl
     return A
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def reduced_h(co: Coeffs, omega: float, theta: float) -> tuple[float, float]:
     """Observation (9) as the back-EMF part: ``i_{t+1} - a i_t - c u_t = b omega [sin, -cos]``."""
     return co.b * omega * math.sin(theta), -co.b * omega * math.cos(theta)
 
 
-@njit(cache=True)
+@kernel
 def reduced_C(co: Coeffs, omega: float, theta: float) -> np.ndarray:
     """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (section 1.2.1)."""
     C = np.empty((2, 2))
@@ -140,7 +140,7 @@ def reduced_C(co: Coeffs, omega: float, theta: float) -> np.ndarray:
     return C
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def g_dq_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: float, out: np.ndarray) -> None:
     """Salient d-q model of section 1.1, Euler in the rotor frame, over the alpha-beta state.
 
@@ -170,7 +170,7 @@ def g_dq_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: flo
     out[3] = th1
 
 
-@njit(cache=True)
+@kernel
 def g_dq(co: Coeffs, x: np.ndarray, u: np.ndarray, T_L: float = 0.0) -> np.ndarray:
     """Salient d-q model (a new array); see :func:`g_dq_into`."""
     out = np.empty(4)

@@ -14,8 +14,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from pmsm.jit import inline_kernel, kernel
 from pmsm.model import g_dq_into, g_into
 from pmsm.params import Coeffs, DriveConfig, coeffs, psd_factor
 from pmsm.plugins import Plant
@@ -36,7 +36,7 @@ def make_params(config: DriveConfig) -> PlantParams:
     )
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _add_noise_and_measure(p: PlantParams, z, x_next, y) -> None:
     F = p.F_Q
     for i in range(4):
@@ -45,19 +45,19 @@ def _add_noise_and_measure(p: PlantParams, z, x_next, y) -> None:
     y[1] = x_next[1] + p.F_R[1, 0] * z[4] + p.F_R[1, 1] * z[5]
 
 
-@njit(cache=True)
+@kernel
 def measure(p: PlantParams, x, z2, y) -> None:
     y[0] = x[0] + p.F_R[0, 0] * z2[0] + p.F_R[0, 1] * z2[1]
     y[1] = x[1] + p.F_R[1, 0] * z2[0] + p.F_R[1, 1] * z2[1]
 
 
-@njit(cache=True)
+@kernel
 def euler_ab_step(p: PlantParams, x, u, z, x_next, y) -> None:
     g_into(p.co, x, u[0], u[1], p.T_L, x_next)
     _add_noise_and_measure(p, z, x_next, y)
 
 
-@njit(cache=True)
+@kernel
 def salient_dq_step(p: PlantParams, x, u, z, x_next, y) -> None:
     g_dq_into(p.co, x, u[0], u[1], p.T_L, x_next)
     _add_noise_and_measure(p, z, x_next, y)

@@ -11,14 +11,15 @@ Shared signals, all ``float64``:
   covariance, in the same state order. An estimator that treats the currents as measured inputs (the
   reduced EKF) publishes the measured currents with zero variance, so controllers always find the
   currents they need in ``xh[:2]``.
-- ``ws`` (``work_size``,) a per-run work array owned by the plug-in (square-root factors, particles,
-  integrator states), zero-initialised by the engine.
+- ``ws``: an estimator's per-run work, whatever its ``init`` returns (a tuple of scratch arrays,
+  square-root factors, particles); the engine passes it back to ``step`` untouched, so a step
+  allocates nothing. A controller's ``ws`` is a zero-initialised ``float64`` array of ``work_size``.
 
 Contracts::
 
     Plant.step(pp, x, u, z, x_next, y)          # z: n_noise standard normals for this step
     Plant.measure(pp, x, z2, y)                 # y = [i_alpha, i_beta] + sensor noise
-    Estimator.init(ep, x0, P0, y0, xh, Ph, ws)  # x(0|0) from the prior; y0 is the sample at t = 0
+    Estimator.init(ep, x0, P0, y0, xh, Ph) -> ws  # x(0|0) from the prior; y0 is the sample at t = 0
     Estimator.step(ep, xh, Ph, ws, u, y) -> NIS # predict with u_t, update with y_{t+1}
     Controller.init(cp, ws)
     Controller.step(cp, ws, xh, Ph, x, omega_bar, u)  # writes u_t; x is for oracles only
@@ -52,7 +53,6 @@ class Estimator:
     init: Any
     step: Any
     make_params: Callable[[DriveConfig], tuple]
-    work_size: Callable[[tuple], int] = lambda params: 1
     nees_start: int = 0  # the belief's states from this index on are estimated (NEES is taken over them)
 
 

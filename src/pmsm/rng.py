@@ -15,7 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from pmsm.jit import inline_kernel, kernel
 
 __all__ = ["ESTIMATOR", "PLANT", "new_stream", "normal", "normals", "stream_key", "uniform"]
 
@@ -32,14 +33,14 @@ _S11 = np.uint64(11)
 _TWO_M53 = 1.0 / 9007199254740992.0
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _mix64(z: np.uint64) -> np.uint64:
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@kernel
 def stream_key(seed: int, run: int, stream: int) -> np.uint64:
     """The starting state of stream ``stream`` of run ``run`` under ``seed``."""
     k = _mix64(np.uint64(seed) + _GAMMA)
@@ -47,7 +48,7 @@ def stream_key(seed: int, run: int, stream: int) -> np.uint64:
     return _mix64(k ^ (np.uint64(stream) * _M2 + _GAMMA))
 
 
-@njit(cache=True)
+@kernel
 def new_stream(seed: int, run: int, stream: int) -> np.ndarray:
     """A fresh stream state for run ``run``."""
     st = np.empty(1, dtype=np.uint64)
@@ -55,14 +56,14 @@ def new_stream(seed: int, run: int, stream: int) -> np.ndarray:
     return st
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def uniform(st: np.ndarray) -> float:
     """A uniform draw on [0, 1) with 53 random bits."""
     st[0] = st[0] + _GAMMA
     return float(_mix64(st[0]) >> _S11) * _TWO_M53
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _polar_pair(st: np.ndarray) -> tuple[float, float]:
     while True:
         v1 = 2.0 * uniform(st) - 1.0
@@ -73,7 +74,7 @@ def _polar_pair(st: np.ndarray) -> tuple[float, float]:
             return v1 * f, v2 * f
 
 
-@njit(cache=True)
+@kernel
 def normals(st: np.ndarray, out: np.ndarray) -> None:
     """Fill ``out`` (1-D) with independent standard normals, drawn in pairs."""
     n = out.shape[0]
@@ -88,7 +89,7 @@ def normals(st: np.ndarray, out: np.ndarray) -> None:
         out[k] = z1
 
 
-@njit(cache=True)
+@kernel
 def normal(st: np.ndarray) -> float:
     """One standard normal (the pair's second value is discarded)."""
     z1, _ = _polar_pair(st)

@@ -47,7 +47,6 @@ class _Loop:
     ep: tuple
     cp: tuple
     F0: np.ndarray
-    ew_size: int
     cw_size: int
 
 
@@ -80,7 +79,6 @@ def _prepare(
         ep,
         cp,
         psd_factor(sc.P0),
-        int(est.work_size(ep)),
         int(ctrl.work_size(cp)),
     )
 
@@ -175,7 +173,7 @@ def run_study(
             k,
             (loop.pp, loop.ep, loop.cp, sc.x0, sc.P0, loop.F0, sc.omega_bar, n_steps, seed),
             run_ids[lo:hi],
-            (loop.ew_size, loop.cw_size),
+            (loop.cw_size,),
             out[lo:hi],
             threads,
         )
@@ -254,7 +252,6 @@ def simulate(
         n_steps,
         seed,
         run,
-        np.zeros(loop.ew_size),
         np.zeros(loop.cw_size),
         out,
         traj,
@@ -292,5 +289,5 @@ def estimate_offline(
     xh = np.empty((n, 4))
     Ph = np.empty((n, 4, 4))
     nis = np.empty(n)
-    offline_kernel(est)(ep, sc.x0, sc.P0, y, u, np.zeros(int(est.work_size(ep))), xh, Ph, nis)
+    offline_kernel(est)(ep, sc.x0, sc.P0, y, u, xh, Ph, nis)
     return xh, Ph, nis

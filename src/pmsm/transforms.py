@@ -9,12 +9,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from pmsm.jit import inline_kernel
 
 __all__ = ["clarke", "inv_clarke", "inv_park", "park", "wrap_angle"]
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def wrap_angle(theta: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     if -math.pi < theta <= math.pi:
@@ -22,7 +23,7 @@ def wrap_angle(theta: float) -> float:
     return theta - 2.0 * math.pi * math.ceil((theta - math.pi) / (2.0 * math.pi))
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def park(x_alpha: float, x_beta: float, theta: float) -> tuple[float, float]:
     """alpha-beta -> d-q at electrical angle ``theta``."""
     c = math.cos(theta)
@@ -30,7 +31,7 @@ def park(x_alpha: float, x_beta: float, theta: float) -> tuple[float, float]:
     return c * x_alpha + s * x_beta, -s * x_alpha + c * x_beta
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def inv_park(x_d: float, x_q: float, theta: float) -> tuple[float, float]:
     """d-q -> alpha-beta at electrical angle ``theta``."""
     c = math.cos(theta)

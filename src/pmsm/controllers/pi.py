@@ -17,9 +17,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from numba import njit
-
 from pmsm.inverter import saturate
+from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Controller
 
@@ -43,7 +42,7 @@ def make_params(
     return PIParams(coeffs(config), float(Pi), float(Ii), float(Pu), float(Iu))
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def pi_law(p: PIParams, S, i_alpha: float, i_beta: float, omega: float, theta: float, omega_bar: float, u) -> None:
     """One step of the cascade; ``S`` = [S_omega, S_d, S_q] are the running sums, updated in place."""
     co = p.co
@@ -67,17 +66,17 @@ def pi_law(p: PIParams, S, i_alpha: float, i_beta: float, omega: float, theta: f
     saturate(co, u)
 
 
-@njit(cache=True)
+@kernel
 def pi_init(p: PIParams, ws) -> None:
     ws[:3] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def pi_step(p: PIParams, ws, xh, Ph, x, omega_bar, u) -> None:
     pi_law(p, ws, xh[0], xh[1], xh[2], xh[3], omega_bar, u)
 
 
-@njit(cache=True)
+@kernel
 def oracle_step(p: PIParams, ws, xh, Ph, x, omega_bar, u) -> None:
     pi_law(p, ws, x[0], x[1], x[2], x[3], omega_bar, u)
 

@@ -12,13 +12,14 @@ wrapped to (-pi, pi] after each update. The normalised innovation squared ``r' S
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
-from pmsm.linalg import inv2, sandwich_add, symmetrize
-from pmsm.model import g_into, jacobian_A_into
+from pmsm.jit import kernel
+from pmsm.linalg import inv2, symmetrize
+from pmsm.model import g_into
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Estimator
 from pmsm.transforms import wrap_angle
@@ -36,68 +37,90 @@ def make_params(config: DriveConfig) -> EKFParams:
     return EKFParams(coeffs(config), config.noise.Q_array, config.noise.R_array)
 
 
-# work-array layout: x- | A (then I - K C) | P- | K | K R K' | scratch
-_XP, _A, _PP, _K, _KRK, _TMP = slice(0, 4), slice(4, 20), slice(20, 36), slice(36, 52), slice(52, 68), slice(68, 84)
-WORK_SIZE = 84
-
-
-@njit(cache=True)
-def ekf_init(p: EKFParams, x0, P0, y0, xh, Ph, ws) -> None:
-    xh[:] = x0
+@kernel
+def ekf_init(p: EKFParams, x0, P0, y0, xh, Ph):
+    """``x(0|0)`` = the prior; returns the scratch arrays (x-, T 4x4, K 4x2)."""
+    for i in range(4):
+        xh[i] = x0[i]
+        for j in range(4):
+            Ph[i, j] = P0[i, j]
     xh[3] = wrap_angle(xh[3])
-    Ph[:, :] = P0
+    return (np.empty(4), np.empty((4, 4)), np.empty((4, 2)))
 
 
-@njit(cache=True)
+@kernel
 def ekf_predict(p: EKFParams, xh, Ph, ws, u) -> None:
-    """Time update in place: ``xh <- g(xh, u)``, ``Ph <- A Ph A' + Q``."""
-    xp = ws[_XP]
-    A = ws[_A].reshape(4, 4)
-    tmp = ws[_TMP].reshape(4, 4)
-    g_into(p.co, xh, u[0], u[1], 0.0, xp)
-    jacobian_A_into(p.co, xh, A)
-    sandwich_add(A, Ph, p.Q, tmp, Ph)
-    xh[:] = xp
+    """Time update in place: ``xh <- g(xh, u)``, ``Ph <- A Ph A' + Q`` with A from :func:`jacobian_A_into`.
+
+    The product uses A's sparsity (rows ``[a, 0, A02, A03]``, ``[0, a, A12, A13]``,
+    ``[A20, A21, d, A23]``, ``[0, 0, dt, 1]``): 96 multiply-adds instead of 128, and a shorter
+    dependency chain, which is what bounds a single trajectory's speed.
+    """
+    xp, T, _ = ws
+    co = p.co
+    s = math.sin(xh[3])
+    c = math.cos(xh[3])
+    a, d, dt = co.a, co.d, co.dt
+    A02 = co.b * s
+    A03 = co.b * xh[2] * c
+    A12 = -co.b * c
+    A13 = co.b * xh[2] * s
+    A20 = -co.e * s
+    A21 = co.e * c
+    A23 = -co.e * (xh[1] * s + xh[0] * c)
+    g_into(co, xh, u[0], u[1], 0.0, xp)
+    for j in range(4):  # T = A P
+        p0, p1, p2, p3 = Ph[0, j], Ph[1, j], Ph[2, j], Ph[3, j]
+        T[0, j] = a * p0 + A02 * p2 + A03 * p3
+        T[1, j] = a * p1 + A12 * p2 + A13 * p3
+        T[2, j] = A20 * p0 + A21 * p1 + d * p2 + A23 * p3
+        T[3, j] = dt * p2 + p3
+    Q = p.Q
+    for i in range(4):  # P = T A' + Q
+        t0, t1, t2, t3 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
+        Ph[i, 0] = a * t0 + A02 * t2 + A03 * t3 + Q[i, 0]
+        Ph[i, 1] = a * t1 + A12 * t2 + A13 * t3 + Q[i, 1]
+        Ph[i, 2] = A20 * t0 + A21 * t1 + d * t2 + A23 * t3 + Q[i, 2]
+        Ph[i, 3] = dt * t2 + t3 + Q[i, 3]
+    symmetrize(Ph)
+    for i in range(4):
+        xh[i] = xp[i]
 
 
-@njit(cache=True)
+@kernel
 def ekf_update(p: EKFParams, xh, Ph, ws, y) -> float:
-    """Measurement update in place with ``y = [i_alpha, i_beta]``; returns the NIS."""
+    """Measurement update in place with ``y = [i_alpha, i_beta]``; returns the NIS.
+
+    Joseph form ``(I - K C) P (I - K C)' + K R K'`` evaluated with ``C = [I 0]``:
+    ``T = P - K P[:2, :]``, then ``P = T - T[:, :2] K' + K R K'``.
+    """
     R = p.R
-    Pp = ws[_PP].reshape(4, 4)
-    M = ws[_A].reshape(4, 4)
-    K = ws[_K].reshape(4, 4)
-    KRK = ws[_KRK].reshape(4, 4)
-    Pp[:, :] = Ph
-    s00, s01, s10, s11, _ = inv2(Pp[0, 0] + R[0, 0], Pp[0, 1] + R[0, 1], Pp[1, 0] + R[1, 0], Pp[1, 1] + R[1, 1])
+    _, T, K = ws
+    s00, s01, s10, s11, _ = inv2(Ph[0, 0] + R[0, 0], Ph[0, 1] + R[0, 1], Ph[1, 0] + R[1, 0], Ph[1, 1] + R[1, 1])
     r0 = y[0] - xh[0]
     r1 = y[1] - xh[1]
     nis = r0 * (s00 * r0 + s01 * r1) + r1 * (s10 * r0 + s11 * r1)
-    # K = P- C' S^-1 (4x2, in K's first two columns) and M = I - K C
-    for i in range(4):
-        k0 = Pp[i, 0] * s00 + Pp[i, 1] * s10
-        k1 = Pp[i, 0] * s01 + Pp[i, 1] * s11
+    for i in range(4):  # K = P C' S^-1
+        k0 = Ph[i, 0] * s00 + Ph[i, 1] * s10
+        k1 = Ph[i, 0] * s01 + Ph[i, 1] * s11
         xh[i] += k0 * r0 + k1 * r1
-        M[i, 0] = -k0
-        M[i, 1] = -k1
-        M[i, 2] = 0.0
-        M[i, 3] = 0.0
         K[i, 0] = k0
         K[i, 1] = k1
     for i in range(4):
-        M[i, i] += 1.0
+        for j in range(4):
+            T[i, j] = Ph[i, j] - K[i, 0] * Ph[0, j] - K[i, 1] * Ph[1, j]
     for i in range(4):
         a0 = K[i, 0] * R[0, 0] + K[i, 1] * R[1, 0]
         a1 = K[i, 0] * R[0, 1] + K[i, 1] * R[1, 1]
-        for j in range(4):
-            KRK[i, j] = a0 * K[j, 0] + a1 * K[j, 1]
-    sandwich_add(M, Pp, KRK, ws[_TMP].reshape(4, 4), Ph)
-    symmetrize(Ph)
+        for j in range(i, 4):
+            v = T[i, j] - T[i, 0] * K[j, 0] - T[i, 1] * K[j, 1] + a0 * K[j, 0] + a1 * K[j, 1]
+            Ph[i, j] = v
+            Ph[j, i] = v
     xh[3] = wrap_angle(xh[3])
     return nis
 
 
-@njit(cache=True)
+@kernel
 def ekf_step(p: EKFParams, xh, Ph, ws, u, y) -> float:
     ekf_predict(p, xh, Ph, ws, u)
     return ekf_update(p, xh, Ph, ws, y)
@@ -109,6 +132,5 @@ EKF = Estimator(
     init=ekf_init,
     step=ekf_step,
     make_params=make_params,
-    work_size=lambda params: WORK_SIZE,
     nees_start=0,
 )

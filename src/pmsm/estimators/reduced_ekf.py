@@ -26,8 +26,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from pmsm.jit import kernel
 from pmsm.linalg import inv2
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Estimator
@@ -50,17 +50,18 @@ def make_params(config: DriveConfig) -> ReducedEKFParams:
     return ReducedEKFParams(co, Q[2:, 2:].copy(), Q[:2, :2] + (1.0 + co.a**2) * R, R)
 
 
-@njit(cache=True)
-def reduced_init(p: ReducedEKFParams, x0, P0, y0, xh, Ph, ws) -> None:
+@kernel
+def reduced_init(p: ReducedEKFParams, x0, P0, y0, xh, Ph):
     xh[0] = y0[0]
     xh[1] = y0[1]
     xh[2] = x0[2]
     xh[3] = wrap_angle(x0[3])
     Ph[:, :] = 0.0
     Ph[2:, 2:] = P0[2:, 2:]
+    return 0  # no work arrays
 
 
-@njit(cache=True)
+@kernel
 def reduced_step(p: ReducedEKFParams, xh, Ph, ws, u, y) -> float:
     co = p.co
     w = xh[2]
@@ -144,6 +145,5 @@ REDUCED_EKF = Estimator(
     init=reduced_init,
     step=reduced_step,
     make_params=make_params,
-    work_size=lambda params: 1,
     nees_start=2,
 )

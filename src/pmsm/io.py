@@ -1,0 +1,646 @@
+"""Data I/O: recorded drive data in, result tables out.
+
+* :func:`read_recorded` loads measured currents and applied voltages (``.csv``, ``.parquet`` or ``.mat``) for
+  :func:`pmsm.simulation.estimate_offline`, with one-line :class:`RecordedDataError` messages that say what is
+  wrong, where (file, column, row) and how to mend it.
+* :func:`write_table` writes equal-length columns to ``.csv`` or ``.parquet`` atomically.
+* :class:`ParquetSink` appends rows chunk by chunk so that an interrupted study loses no finished chunk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import re
+import shutil
+import uuid
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+__all__ = [
+    "READ_FORMATS",
+    "REQUIRED_COLUMNS",
+    "WRITE_FORMATS",
+    "ParquetSink",
+    "Recorded",
+    "RecordedDataError",
+    "read_recorded",
+    "recover_parts",
+    "write_table",
+]
+
+#: Columns a recorded data file must have (names are case-sensitive; surrounding whitespace is ignored).
+REQUIRED_COLUMNS = ("t", "i_alpha", "i_beta", "u_alpha", "u_beta")
+#: Extensions :func:`read_recorded` understands.
+READ_FORMATS = (".csv", ".parquet", ".mat")
+#: Extensions :func:`write_table` understands.
+WRITE_FORMATS = (".csv", ".parquet")
+
+_REQ = ", ".join(REQUIRED_COLUMNS)
+_CSV_HEADER = ",".join(REQUIRED_COLUMNS)
+
+
+def _one_line(text: str) -> str:
+    return re.sub(r"\s*[\r\n]+\s*", " ", text).strip()
+
+
+def _short(text: object, limit: int = 40) -> str:
+    r = repr(text)
+    return r if len(r) <= limit else r[: limit - 4] + "...'"
+
+
+class RecordedDataError(ValueError):
+    """A recorded data file cannot be used; the message is one line naming the file, the place and the fix.
+
+    ``path``, ``column`` and ``row`` (1-based data row) repeat the place for programs; each may be ``None``.
+    """
+
+    def __init__(self, message: str, *, path: str | None = None, column: str | None = None, row: int | None = None):
+        super().__init__(_one_line(message))
+        self.path = path
+        self.column = column
+        self.row = row
+
+
+@dataclass(frozen=True, eq=False)
+class Recorded:
+    """Recorded drive data: row ``k`` holds ``y_k`` and the ``u_k`` applied from ``k`` to ``k + 1``.
+
+    ``t`` (N,) in seconds, ``y`` (N, 2) = [i_alpha, i_beta], ``u`` (N, 2) = [u_alpha, u_beta], all float64.
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = self.t.shape[0] if self.t.ndim == 1 else -1
+        if n < 0 or self.y.shape != (n, 2) or self.u.shape != (n, 2):
+            raise ValueError(
+                f"Recorded needs t (N,), y (N, 2), u (N, 2); got {self.t.shape}, {self.y.shape}, {self.u.shape}"
+            )
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+# --------------------------------------------------------------------------------------------------------------
+# reading
+
+
+def read_recorded(path: str | os.PathLike[str]) -> Recorded:
+    """Read recorded currents and voltages from ``path`` (``.csv``, ``.parquet`` or ``.mat``).
+
+    The file needs the columns :data:`REQUIRED_COLUMNS` (other columns are ignored) and at least 2 rows; every
+    value must be a finite number and ``t`` strictly increasing. One exception: ``u_alpha``/``u_beta`` may be
+    NaN in the last row (no input follows the last sample; the simulation trajectories write it so) and are
+    kept as NaN. A ``.mat`` file holds one vector variable per column, or a single struct with those fields.
+    Raises :class:`RecordedDataError` (a ``ValueError``) with a one-line message otherwise.
+    """
+    p = Path(path)
+    name = str(p)
+    ext = p.suffix.lower()
+    if ext not in READ_FORMATS:
+        got = f"extension {p.suffix!r}" if p.suffix else "no extension"
+        raise RecordedDataError(
+            f"{name}: unsupported file type ({got}); supported: {', '.join(READ_FORMATS)} - rename or convert the file",
+            path=name,
+        )
+    if not p.exists():
+        raise RecordedDataError(f"{name}: file not found; check the path", path=name)
+    if p.is_dir():
+        raise RecordedDataError(f"{name}: is a directory, not a file; pass the data file itself", path=name)
+    reader = {".csv": _read_csv, ".parquet": _read_parquet, ".mat": _read_mat}[ext]
+    cols, labels = reader(p, name)
+    return _finish(name, cols, labels)
+
+
+def _not_numeric(name: str, label: str, row: int, text: object, where: str = "") -> RecordedDataError:
+    what = "an empty value" if isinstance(text, str) and not text.strip() else f"non-numeric value {_short(text)}"
+    return RecordedDataError(
+        f"{name}: column {label!r} has {what} at data row {row}{where}; write a plain number such as 0.25",
+        path=name,
+        column=label,
+        row=row,
+    )
+
+
+def _parse_numbers(name: str, texts: dict[str, list[str]], lines: list[int] | None = None) -> dict[str, np.ndarray]:
+    """Convert text columns to float64; on failure report the first bad cell in row order."""
+    out: dict[str, np.ndarray] = {}
+    bad: tuple[int, str, str] | None = None
+    for col, vals in texts.items():
+        try:
+            out[col] = np.asarray(vals, dtype=np.float64)
+        except (ValueError, TypeError):
+            for i, v in enumerate(vals):
+                if bad is not None and i >= bad[0]:
+                    break
+                try:
+                    float(v)
+                except (ValueError, TypeError):
+                    bad = (i, col, v)
+                    break
+    if bad is not None:
+        i, col, v = bad
+        where = f" (line {lines[i]})" if lines is not None else ""
+        raise _not_numeric(name, col, i + 1, v, where)
+    return out
+
+
+def _missing_error(name: str, found: list[str], kind: str = "column", prefix: str = "") -> RecordedDataError:
+    missing = [c for c in REQUIRED_COLUMNS if c not in found]
+    lower = {f.lower(): f for f in found}
+    hints = [f"{prefix}{lower[c.lower()]!r} should be {prefix}{c!r}" for c in missing if c.lower() in lower]
+    shown = ", ".join(repr(prefix + f) for f in found[:12]) + (", ..." if len(found) > 12 else "")
+    hint = f" (names are case-sensitive: {'; '.join(hints)})" if hints else ""
+    return RecordedDataError(
+        f"{name}: missing {kind}{'s' if len(missing) > 1 else ''} {', '.join(repr(prefix + c) for c in missing)}"
+        f"{hint}; required: {_REQ}; found: {shown or 'none'}",
+        path=name,
+        column=prefix + missing[0],
+    )
+
+
+def _looks_numeric(fields: list[str]) -> bool:
+    try:
+        [float(f) for f in fields]
+    except ValueError:
+        return False
+    return bool(fields)
+
+
+def _read_csv(p: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    try:
+        with p.open(newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            header: list[str] | None = None
+            header_line = 0
+            idx: dict[str, int] = {}
+            texts: dict[str, list[str]] = {c: [] for c in REQUIRED_COLUMNS}
+            lines: list[int] = []
+            start = 1
+            for row in reader:
+                line, start = start, reader.line_num + 1
+                if not row or (len(row) == 1 and not row[0].strip()):
+                    continue  # blank line
+                if header is None:
+                    header, header_line = [f.strip() for f in row], line
+                    idx = _csv_header_index(name, header, header_line)
+                    width = len(header)
+                    continue
+                if len(row) != width:
+                    k = len(lines) + 1
+                    raise RecordedDataError(
+                        f"{name}: data row {k} (line {line}) has {len(row)} fields but the header has "
+                        f"{width}; every row needs one value per header column, separated by commas",
+                        path=name,
+                        row=k,
+                    )
+                for c, j in idx.items():
+                    texts[c].append(row[j])
+                lines.append(line)
+    except UnicodeDecodeError:
+        raise RecordedDataError(
+            f"{name}: is not UTF-8 text; save it as a UTF-8 CSV with the header {_CSV_HEADER}", path=name
+        ) from None
+    except csv.Error as exc:
+        raise RecordedDataError(
+            f"{name}: malformed CSV near line {reader.line_num} ({exc}); fix the quoting or remove stray bytes",
+            path=name,
+        ) from None
+    except OSError as exc:
+        raise RecordedDataError(f"{name}: cannot read the file ({exc.strerror or exc})", path=name) from None
+    if header is None:
+        raise RecordedDataError(
+            f"{name}: the file is empty; it needs a header row '{_CSV_HEADER}' and at least 2 data rows", path=name
+        )
+    return _parse_numbers(name, texts, lines), {c: c for c in REQUIRED_COLUMNS}
+
+
+def _csv_header_index(name: str, header: list[str], line: int) -> dict[str, int]:
+    if _looks_numeric(header):
+        raise RecordedDataError(
+            f"{name}: no header row (line {line} holds numbers); add a first line naming the columns, "
+            f"e.g. '{_CSV_HEADER}'",
+            path=name,
+        )
+    if len(header) == 1 and any(d in header[0] for d in ";\t"):
+        sep = "';'" if ";" in header[0] else "tabs"
+        raise RecordedDataError(
+            f"{name}: the header on line {line} is one field separated by {sep}; "
+            f"separate the columns with commas (required: {_REQ})",
+            path=name,
+        )
+    idx: dict[str, int] = {}
+    for j, h in enumerate(header):
+        if h in REQUIRED_COLUMNS:
+            if h in idx:
+                raise RecordedDataError(
+                    f"{name}: column {h!r} appears twice in the header (fields {idx[h] + 1} and {j + 1}); "
+                    "keep one of them",
+                    path=name,
+                    column=h,
+                )
+            idx[h] = j
+    if len(idx) < len(REQUIRED_COLUMNS):
+        raise _missing_error(name, header)
+    return idx
+
+
+def _corrupt(name: str, kind: str, exc: BaseException) -> RecordedDataError:
+    reason = _one_line(str(exc)) or type(exc).__name__
+    if len(reason) > 160:
+        reason = reason[:157] + "..."
+    return RecordedDataError(f"{name}: not a readable {kind} file ({reason}); re-export or replace it", path=name)
+
+
+def _read_parquet(p: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    try:
+        pf = pq.ParquetFile(p)
+        names = list(pf.schema_arrow.names)
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise _corrupt(name, "Parquet", exc) from None
+    stripped = [n.strip() for n in names]
+    orig: dict[str, str] = {}
+    for n, s in zip(names, stripped, strict=True):
+        if s in REQUIRED_COLUMNS:
+            if s in orig:
+                raise RecordedDataError(
+                    f"{name}: column {s!r} appears twice ({orig[s]!r} and {n!r}); keep one of them",
+                    path=name,
+                    column=s,
+                )
+            orig[s] = n
+    if len(orig) < len(REQUIRED_COLUMNS):
+        raise _missing_error(name, stripped)
+    try:
+        table = pf.read(columns=[orig[c] for c in REQUIRED_COLUMNS])
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise _corrupt(name, "Parquet", exc) from None
+    cols: dict[str, np.ndarray] = {}
+    texts: dict[str, list[str]] = {}
+    for c in REQUIRED_COLUMNS:
+        col = table.column(orig[c])
+        typ = col.type
+        if col.null_count:
+            first = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
+            raise RecordedDataError(
+                f"{name}: column {c!r} has an empty (null) value at data row {first + 1}; fill in a number",
+                path=name,
+                column=c,
+                row=first + 1,
+            )
+        if pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_decimal(typ):
+            cols[c] = np.asarray(col.cast(pa.float64()).to_numpy(zero_copy_only=False), dtype=np.float64)
+        elif pa.types.is_string(typ) or pa.types.is_large_string(typ):
+            texts[c] = col.to_pylist()
+        else:
+            raise RecordedDataError(
+                f"{name}: column {c!r} has type {typ}; expected numbers - store it as float64", path=name, column=c
+            )
+    cols.update(_parse_numbers(name, texts))
+    return {c: cols[c] for c in REQUIRED_COLUMNS}, {c: c for c in REQUIRED_COLUMNS}
+
+
+def _read_mat(p: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    import scipy.io
+
+    try:
+        mat = scipy.io.loadmat(p)
+    except NotImplementedError as exc:  # MATLAB v7.3 (HDF5)
+        raise RecordedDataError(
+            f"{name}: MATLAB v7.3 (HDF5) files are not supported ({_one_line(str(exc))}); save with "
+            "save(..., '-v7') or export to .csv/.parquet",
+            path=name,
+        ) from None
+    except Exception as exc:  # scipy raises many types (MatReadError, ValueError, IndexError, ...) on bad files
+        raise _corrupt(name, "MATLAB .mat", exc) from None
+    top = {k: v for k, v in mat.items() if not k.startswith("__")}
+    if not top:
+        raise RecordedDataError(
+            f"{name}: the .mat file holds no variables; save one vector per column ({_REQ})", path=name
+        )
+    source: Mapping[str, Any] = top
+    prefix = ""
+    if not any(c in top for c in REQUIRED_COLUMNS):
+        structs = {k: v for k, v in top.items() if isinstance(v, np.ndarray) and v.dtype.names and v.size == 1}
+        full = {k: v for k, v in structs.items() if all(c in v.dtype.names for c in REQUIRED_COLUMNS)}
+        pick = full or structs
+        if len(pick) == 1:
+            sname, s = next(iter(pick.items()))
+            source = {f: s[f].reshape(-1)[0] for f in s.dtype.names}
+            prefix = f"{sname}."
+        elif len(pick) > 1:
+            raise RecordedDataError(
+                f"{name}: several struct variables ({', '.join(sorted(pick))}) could hold the columns; keep only one",
+                path=name,
+            )
+    found = list(source)
+    if not all(c in source for c in REQUIRED_COLUMNS):
+        raise _missing_error(name, found, "struct field" if prefix else "variable", prefix)
+    cols: dict[str, np.ndarray] = {}
+    labels: dict[str, str] = {}
+    for c in REQUIRED_COLUMNS:
+        label = prefix + c
+        labels[c] = label
+        v = np.asarray(source[c])
+        kind = v.dtype.kind
+        if kind in "USO" or v.dtype.names:
+            what = {"U": "text", "S": "text", "O": "a cell array"}.get(kind, "a struct")
+            raise RecordedDataError(
+                f"{name}: variable {label!r} holds {what}; it must be a numeric vector", path=name, column=label
+            )
+        if kind not in "iuf":
+            raise RecordedDataError(
+                f"{name}: variable {label!r} has type {v.dtype}; it must be a real numeric vector",
+                path=name,
+                column=label,
+            )
+        if v.ndim > 2 or (v.ndim == 2 and min(v.shape) > 1):
+            shape = "x".join(str(s) for s in v.shape)
+            raise RecordedDataError(
+                f"{name}: variable {label!r} is a {shape} array; it must be a vector (Nx1 or 1xN)",
+                path=name,
+                column=label,
+            )
+        cols[c] = v.astype(np.float64).reshape(-1)
+    return cols, labels
+
+
+def _finish(name: str, cols: dict[str, np.ndarray], labels: dict[str, str]) -> Recorded:
+    lens = {c: cols[c].shape[0] for c in REQUIRED_COLUMNS}
+    if len(set(lens.values())) > 1:
+        desc = ", ".join(f"{labels[c]} has {n}" for c, n in lens.items())
+        raise RecordedDataError(
+            f"{name}: columns have different lengths ({desc}); every column needs one value per sample",
+            path=name,
+        )
+    n = lens["t"]
+    if n < 2:
+        raise RecordedDataError(
+            f"{name}: {n} data row{'s' if n != 1 else ''}; at least 2 are needed (one sample per row)", path=name
+        )
+    first: tuple[int, str] | None = None
+    for c in REQUIRED_COLUMNS:
+        ok = np.isfinite(cols[c])
+        if c in ("u_alpha", "u_beta") and np.isnan(cols[c][-1]):
+            ok[-1] = True  # no input follows the last sample
+        if not ok.all():
+            i = int(np.argmin(ok))
+            if first is None or i < first[0]:
+                first = (i, c)
+    if first is not None:
+        i, c = first
+        raise RecordedDataError(
+            f"{name}: column {labels[c]!r} has a non-finite value ({float(cols[c][i])!r}) at data row {i + 1}; "
+            "replace it by a measured number or drop the row",
+            path=name,
+            column=labels[c],
+            row=i + 1,
+        )
+    t = cols["t"]
+    dec = np.flatnonzero(np.diff(t) <= 0)
+    if dec.size:
+        k = int(dec[0]) + 1
+        raise RecordedDataError(
+            f"{name}: {labels['t']!r} is not strictly increasing at data row {k + 1} "
+            f"(t={float(t[k])!r} after t={float(t[k - 1])!r} at row {k}); "
+            "sort the rows by time and remove repeated samples",
+            path=name,
+            column=labels["t"],
+            row=k + 1,
+        )
+    y = np.column_stack([cols["i_alpha"], cols["i_beta"]])
+    u = np.column_stack([cols["u_alpha"], cols["u_beta"]])
+    return Recorded(t=np.ascontiguousarray(t, dtype=np.float64), y=y, u=u)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# writing
+
+
+@contextlib.contextmanager
+def _atomic(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it replaces ``path``, on any failure it is removed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for a plain open
+    os.close(fd)
+    try:
+        yield tmp
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    with contextlib.suppress(OSError, AttributeError):  # make the rename durable where the OS allows
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+
+def _columns(columns: Mapping[str, Any], what: str = "columns") -> dict[str, np.ndarray]:
+    if not columns:
+        raise ValueError(f"no {what} to write; pass a dict of name -> 1-D array")
+    out: dict[str, np.ndarray] = {}
+    n = None
+    for k, v in columns.items():
+        if not isinstance(k, str):
+            raise ValueError(f"column names must be strings, got {k!r}")
+        a = np.asarray(v)
+        if a.ndim != 1:
+            raise ValueError(f"column {k!r} must be 1-D, got shape {a.shape}")
+        if n is None:
+            n, n_name = a.shape[0], k
+        elif a.shape[0] != n:
+            raise ValueError(
+                f"column {k!r} has {a.shape[0]} values but {n_name!r} has {n}; columns must be equal length"
+            )
+        out[k] = a
+    return out
+
+
+def _csv_cells(a: np.ndarray) -> list[str]:
+    if a.dtype.kind == "f":
+        return a.astype(np.float64).astype(str).tolist()  # shortest repr that reads back to the same float64
+    if a.dtype.kind in "iubU":
+        return a.astype(str).tolist()
+    return [str(v) for v in a.tolist()]
+
+
+def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    cells = [_csv_cells(a) for a in cols.values()]
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(list(cols))
+        w.writerows(zip(*cells, strict=True))
+
+
+def _table(cols: dict[str, np.ndarray]) -> pa.Table:
+    return pa.table({k: pa.array(v) for k, v in cols.items()})
+
+
+def write_table(path: str | os.PathLike[str], columns: Mapping[str, Any]) -> None:
+    """Write equal-length 1-D ``columns`` to ``path`` (``.csv`` or ``.parquet``, by extension).
+
+    CSV gets a header row and full float precision (shortest round-trip repr; NaN as ``nan``). Parent folders
+    are created. The file is written to a temporary file in the same folder and then renamed over ``path``,
+    so an interruption leaves either the old file or the new one, never half of one.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in WRITE_FORMATS:
+        what = f"{p.suffix!r} files" if p.suffix else "files without an extension"
+        raise ValueError(
+            f"{p}: cannot write {what}; use one of {', '.join(WRITE_FORMATS)} (the format follows the extension)"
+        )
+    cols = _columns(columns)
+    with _atomic(p) as tmp:
+        if ext == ".csv":
+            _write_csv(tmp, cols)
+        else:
+            pq.write_table(_table(cols), tmp)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# incremental Parquet
+
+
+_PART = re.compile(r"^part-(\d{6,})\.parquet$")
+
+
+def _parts(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    found = [(int(m.group(1)), f) for f in folder.iterdir() if (m := _PART.match(f.name))]
+    return [f for _, f in sorted(found)]
+
+
+class ParquetSink:
+    """Append rows to a Parquet file chunk by chunk, losing no finished chunk if the process dies.
+
+    A Parquet file is only readable once its footer is written, so an open ``ParquetWriter`` that is killed
+    leaves nothing readable. Instead each :meth:`write` stores one complete, atomically written part file
+    ``<stem>.parts/part-NNNNNN.parquet`` beside ``path``; :meth:`close` merges the parts in order into ``path``
+    (one row group per part, written atomically) and removes the folder. After an interruption the rows written
+    so far are in the parts folder: :func:`recover_parts` (or ``ParquetSink(path, resume=True)``) picks them up.
+
+    The schema (names and types) is fixed by the first :meth:`write`; later chunks must have the same names and
+    are cast to those types. One writer per path; not thread-safe.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, resume: bool = False) -> None:
+        self.path = Path(path)
+        if self.path.suffix.lower() != ".parquet":
+            raise ValueError(f"{self.path}: ParquetSink writes .parquet files; give the path a .parquet extension")
+        self.parts_dir = self.path.with_name(self.path.stem + ".parts")
+        self._schema: pa.Schema | None = None
+        self._next = 0
+        self._closed = False
+        self.rows_written = 0
+        parts = _parts(self.parts_dir)
+        if parts and not resume:
+            raise FileExistsError(
+                f"{self.parts_dir} holds {len(parts)} chunk(s) of an unfinished earlier run; call "
+                f"recover_parts({str(self.path)!r}) to keep them, ParquetSink(..., resume=True) to append, "
+                "or delete the folder"
+            )
+        if parts:
+            self._schema = pq.read_schema(parts[0])
+            self._next = int(_PART.match(parts[-1].name).group(1)) + 1  # type: ignore[union-attr]
+            self.rows_written = sum(pq.ParquetFile(f).metadata.num_rows for f in parts)
+
+    @property
+    def schema(self) -> pa.Schema | None:
+        """The schema fixed by the first chunk (``None`` before it)."""
+        return self._schema
+
+    def write(self, rows: Mapping[str, Any]) -> None:
+        """Append ``rows`` (name -> 1-D array, equal lengths) as one row group, durably, before returning."""
+        if self._closed:
+            raise ValueError(f"{self.path}: the sink is closed")
+        table = _table(_columns(rows, "rows"))
+        if self._schema is None:
+            self._schema = table.schema
+        else:
+            want, got = set(self._schema.names), set(table.schema.names)
+            if want != got:
+                raise ValueError(
+                    f"{self.path}: chunk columns differ from the first chunk (missing: {sorted(want - got)}, "
+                    f"extra: {sorted(got - want)})"
+                )
+            table = table.select(self._schema.names)
+            try:
+                table = table.cast(self._schema, safe=True)
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+                raise ValueError(
+                    f"{self.path}: chunk types do not match the first chunk's schema ({_one_line(str(exc))})"
+                ) from None
+        if table.num_rows == 0:
+            return
+        self.parts_dir.mkdir(parents=True, exist_ok=True)
+        with _atomic(self.parts_dir / f"part-{self._next:06d}.parquet") as tmp:
+            pq.write_table(table, tmp)
+        self._next += 1
+        self.rows_written += table.num_rows
+
+    def close(self) -> Path | None:
+        """Merge the chunks into :attr:`path` and remove the parts folder; returns the path (``None`` if no chunk).
+
+        Idempotent. With a schema but no rows an empty table with that schema is written.
+        """
+        if self._closed:
+            return self.path if self.path.exists() else None
+        parts = _parts(self.parts_dir)
+        if self._schema is None:
+            self._closed = True
+            return None
+        with _atomic(self.path) as tmp:
+            with pq.ParquetWriter(tmp, self._schema) as w:
+                if not parts:
+                    w.write_table(self._schema.empty_table())
+                for f in parts:
+                    w.write_table(pq.read_table(f, schema=self._schema))
+        shutil.rmtree(self.parts_dir, ignore_errors=True)
+        self._closed = True
+        return self.path
+
+    def __enter__(self) -> ParquetSink:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()  # also on an exception: the chunks written so far are kept
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open"
+        return f"ParquetSink({str(self.path)!r}, {state}, rows_written={self.rows_written})"
+
+
+def recover_parts(path: str | os.PathLike[str]) -> Path | None:
+    """Merge the chunks an interrupted :class:`ParquetSink` left in ``<stem>.parts/`` into ``path``.
+
+    Returns ``path``, or ``None`` if there was nothing to recover. Safe to repeat: the merge rewrites ``path``
+    from the parts, and the parts folder is removed only after the merged file is in place.
+    """
+    sink = ParquetSink(path, resume=True)
+    if sink.schema is None:
+        return None
+    return sink.close()
