@@ -10,8 +10,8 @@ closing over the plug-ins' functions, and a batch kernel over a slice of Monte C
 the GIL, so :func:`run_parallel` spreads slices over threads. (numba's ``prange`` cannot take the
 plug-ins' ``NamedTuple`` parameters, hence threads.) Run ``i`` draws all its randomness from its own
 stream keyed by ``(seed, i)`` (:mod:`pmsm.rng`), so results do not depend on batch size, chunking or
-threads. No trajectory is kept in a batch: each run accumulates its metrics (:data:`METRICS`) as it goes. A run whose truth, belief or
-covariance becomes non-finite stops there and is flagged ``diverged``.
+threads. No trajectory is kept in a batch: each run accumulates its metrics (:data:`METRICS`) as it
+goes. A run whose truth, belief or covariance becomes non-finite stops there and is flagged ``diverged``.
 """
 
 from __future__ import annotations
