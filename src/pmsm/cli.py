@@ -1,0 +1,367 @@
+"""The ``pmsm`` command line (typer).
+
+Every user error (bad name, bad number, bad file, bad configuration) is reported as one line on stderr
+with exit code 2 and no traceback; see :func:`main`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from pydantic import ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from pmsm.controllers import CONTROLLERS
+from pmsm.estimators import ESTIMATORS
+from pmsm.params import DriveConfig
+from pmsm.plants import PLANTS
+from pmsm.scenarios import SCENARIOS
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Sensorless PMSM drives: Monte Carlo studies of Bayesian estimators and (dual) LQG control.",
+)
+err_console = Console(stderr=True)
+
+
+class UserError(Exception):
+    """A problem with what the user gave; printed as one line, exit code 2."""
+
+
+def _fail(msg: str) -> None:
+    raise UserError(msg)
+
+
+def _config(path: Path | None) -> DriveConfig:
+    if path is None:
+        return DriveConfig()
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        _fail(f"cannot read configuration {path}: {e.strerror}")
+    try:
+        return DriveConfig.model_validate_json(text)
+    except ValidationError as e:
+        first = e.errors()[0]
+        where = ".".join(str(x) for x in first["loc"]) or "configuration"
+        _fail(f"{path}: {where}: {first['msg']} (see `pmsm scenarios` and README for the fields)")
+
+
+def _names(value: str, table: dict, what: str) -> list[str]:
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    if not names:
+        _fail(f"no {what} given")
+    for n in names:
+        if n not in table:
+            _fail(f"unknown {what} {n!r}; choose from {', '.join(table)}")
+    return names
+
+
+def _scenarios(value: str) -> list[str]:
+    return list(SCENARIOS) if value == "all" else _names(value, SCENARIOS, "scenario")
+
+
+def _controller_options(name: str, v: float | None, h: int | None, lam: float | None) -> dict:
+    given = {"v": v, "h": h, "lam": lam}
+    accepted = CONTROLLERS[name].options
+    return {k: x for k, x in given.items() if x is not None and k in accepted}
+
+
+def _check_options(controllers: list[str], v: float | None, h: int | None, lam: float | None) -> None:
+    for flag, key, value in (("--v", "v", v), ("--h", "h", h), ("--lambda", "lam", lam)):
+        if value is not None and not any(key in CONTROLLERS[c].options for c in controllers):
+            _fail(f"{flag} is not used by controller(s) {', '.join(controllers)}; drop it")
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+        console=err_console, transient=True,
+    )  # fmt: skip
+
+
+@app.command("scenarios")
+def scenarios_cmd() -> None:
+    """List the scenarios, estimators, controllers and plants, with one-line descriptions."""
+    for title, table in (
+        ("scenarios", SCENARIOS),
+        ("estimators", ESTIMATORS),
+        ("controllers", CONTROLLERS),
+        ("plants", PLANTS),
+    ):
+        typer.echo(f"{title}:")
+        for name, item in table.items():
+            typer.echo(f"  {name:<18} {item.description}")
+
+
+def _fmt(x: float, digits: int = 4) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "nan"
+    return f"{x:.{digits}g}"
+
+
+def _print_table(scenario: str, records: list[dict]) -> None:
+    r0 = records[0]
+    t = Table(title=f"{scenario}: {r0['runs']} runs x {r0['horizon_s']:g} s, seed {r0['seed']}, q = {r0['q']:g}")
+    for col in (
+        "controller",
+        "estimator",
+        "loss mean ± s.e.",
+        "median",
+        "p95",
+        "wrong dir.",
+        "rate [95% CI]",
+        "diverged",
+        "RMSE ω",
+        "RMSE θ",
+        "NEES",
+        "steps/s",
+    ):
+        t.add_column(col, justify="right")
+    for r in records:
+        lo, hi = r["wrong_direction_ci95"]
+        t.add_row(
+            r["controller"], r["estimator"], f"{_fmt(r['loss_mean'])} ± {_fmt(r['loss_sem'], 2)}",
+            _fmt(r["loss_median"]), _fmt(r["loss_p95"]), str(r["wrong_direction"]),
+            f"{100 * r['wrong_direction_rate']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}]", str(r["diverged"]),
+            _fmt(r["rmse_omega"], 3), _fmt(r["rmse_theta"], 3), _fmt(r["nees_mean"], 3),
+            f"{r['steps_per_s'] / 1e6:.2f}M",
+        )  # fmt: skip
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=200)  # a pipe or file gets the whole table, not 80 columns
+    console.print(t)
+
+
+@app.command("compare")
+def compare_cmd(
+    scenario: Annotated[str, typer.Option(help="scenario name, comma-separated names, or 'all'")] = "all",
+    controller: Annotated[str, typer.Option(help="controller name(s), comma-separated")] = "pi",
+    estimator: Annotated[str, typer.Option(help="estimator name(s), comma-separated")] = "ekf",
+    plant: Annotated[str, typer.Option(help="plant (simulated truth)")] = "euler-ab",
+    runs: Annotated[int, typer.Option(help="Monte Carlo runs per cell")] = 1000,
+    horizon: Annotated[float, typer.Option(help="horizon in seconds")] = 2.0,
+    seed: Annotated[int, typer.Option(help="study seed; run i uses the noise of (seed, i)")] = 0,
+    q: Annotated[float, typer.Option(help="input weight in the loss L = J_omega + q J_u")] = 1e-4,
+    v: Annotated[float | None, typer.Option(help="LQ input weight (Upsilon = v I)")] = None,
+    h: Annotated[int | None, typer.Option(help="LQ horizon in steps")] = None,
+    lam: Annotated[float | None, typer.Option("--lambda", help="dual-term weight")] = None,
+    threads: Annotated[int | None, typer.Option(help="worker threads (default: all cores)")] = None,
+    config: Annotated[Path | None, typer.Option(help="drive configuration JSON (motor, noise, limit)")] = None,
+    out: Annotated[Path | None, typer.Option(help="folder for per-run Parquet files and summary.json")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print only a JSON list of records on stdout")] = False,
+) -> None:
+    """Monte Carlo comparison: a table per scenario (or JSON records) of loss, wrong direction, RMSE, NEES."""
+    from pmsm.io import ParquetSink
+    from pmsm.simulation import run_study
+
+    scs = _scenarios(scenario)
+    ctrls = _names(controller, CONTROLLERS, "controller")
+    ests = _names(estimator, ESTIMATORS, "estimator")
+    _names(plant, PLANTS, "plant")
+    _check_options(ctrls, v, h, lam)
+    if threads is not None and threads < 1:
+        _fail(f"--threads must be >= 1, got {threads}")
+    cfg = _config(config)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    records: list[dict] = []
+    with _progress() as prog:
+        for sc in scs:
+            sc_records = []
+            for est in ests:
+                for ctrl in ctrls:
+                    task = prog.add_task(f"{sc} {ctrl}/{est}", total=runs)
+                    sink = ParquetSink(out / f"{sc}__{ctrl}__{est}.parquet") if out is not None else None
+                    try:
+                        res = run_study(
+                            sc, estimator=est, controller=ctrl, plant=plant, runs=runs, horizon_s=horizon,
+                            seed=seed, q=q, config=cfg, controller_options=_controller_options(ctrl, v, h, lam),
+                            threads=threads, progress=lambda done, total, task=task: prog.update(task, completed=done),
+                            sink=sink.write if sink is not None else None,
+                        )  # fmt: skip
+                    finally:
+                        if sink is not None:
+                            sink.close()
+                    prog.remove_task(task)
+                    rec = res.record()
+                    sc_records.append(rec)
+                    records.append(rec)
+                    if out is not None:
+                        (out / "summary.json").write_text(json.dumps(records, indent=1))
+            if not as_json:
+                _print_table(sc, sc_records)
+    if as_json:
+        typer.echo(json.dumps(records, indent=1))
+
+
+@app.command("simulate")
+def simulate_cmd(
+    scenario: Annotated[str, typer.Option(help="scenario name")] = "seed-ptheta-1",
+    controller: Annotated[str, typer.Option(help="controller name")] = "pi",
+    estimator: Annotated[str, typer.Option(help="estimator name")] = "ekf",
+    plant: Annotated[str, typer.Option(help="plant (simulated truth)")] = "euler-ab",
+    seed: Annotated[int, typer.Option(help="study seed")] = 0,
+    run: Annotated[int, typer.Option(help="run index within the study (same noise as in compare)")] = 0,
+    horizon: Annotated[float, typer.Option(help="horizon in seconds")] = 2.0,
+    q: Annotated[float, typer.Option(help="input weight in the loss")] = 1e-4,
+    v: Annotated[float | None, typer.Option(help="LQ input weight (Upsilon = v I)")] = None,
+    h: Annotated[int | None, typer.Option(help="LQ horizon in steps")] = None,
+    lam: Annotated[float | None, typer.Option("--lambda", help="dual-term weight")] = None,
+    config: Annotated[Path | None, typer.Option(help="drive configuration JSON")] = None,
+    out: Annotated[Path, typer.Option(help="trajectory file (.csv or .parquet)")] = Path("run.csv"),
+    plot: Annotated[Path | None, typer.Option(help="figure file (.png, .pdf, .svg)")] = None,
+) -> None:
+    """Simulate one closed-loop run and write its trajectories (true and estimated states, variances, inputs)."""
+    from pmsm.io import write_table
+    from pmsm.simulation import simulate
+
+    _names(scenario, SCENARIOS, "scenario")
+    _names(controller, CONTROLLERS, "controller")
+    _names(estimator, ESTIMATORS, "estimator")
+    _names(plant, PLANTS, "plant")
+    _check_options([controller], v, h, lam)
+    if run < 0:
+        _fail(f"--run must be >= 0, got {run}")
+    if out.suffix not in (".csv", ".parquet"):
+        _fail(f"--out {out}: use a .csv or .parquet file name")
+    if plot is not None and plot.suffix not in (".png", ".pdf", ".svg"):
+        _fail(f"--plot {plot}: use a .png, .pdf or .svg file name")
+    cfg = _config(config)
+    tr = simulate(
+        scenario,
+        estimator=estimator,
+        controller=controller,
+        plant=plant,
+        horizon_s=horizon,
+        seed=seed,
+        run=run,
+        q=q,
+        config=cfg,
+        controller_options=_controller_options(controller, v, h, lam),
+    )
+    write_table(out, tr.data)
+    m = tr.metrics
+    typer.echo(
+        f"{scenario} {controller}/{estimator} seed {seed} run {run}: loss {m['loss']:.4g} "
+        f"(speed {m['speed_loss']:.4g}, input energy {m['input_energy']:.4g}), "
+        f"RMSE omega {m['rmse_omega']:.3g}, RMSE theta {m['rmse_theta']:.3g}, "
+        f"wrong direction {'yes' if m['wrong_direction'] else 'no'}, diverged {'yes' if m['diverged'] else 'no'}"
+    )
+    typer.echo(f"wrote {out}")
+    if plot is not None:
+        from pmsm.plotting import plot_trajectory
+
+        plot_trajectory(tr, plot, title=f"{scenario}, {controller}/{estimator}, seed {seed}, run {run}")
+        typer.echo(f"wrote {plot}")
+
+
+@app.command("estimate")
+def estimate_cmd(
+    recorded: Annotated[
+        Path, typer.Argument(help="recorded data: .csv, .parquet or .mat with t, i_alpha, i_beta, u_alpha, u_beta")
+    ],
+    estimator: Annotated[str, typer.Option(help="estimator name")] = "ekf",
+    scenario: Annotated[str, typer.Option(help="scenario whose prior and noise model to use")] = "seed-ptheta-1",
+    config: Annotated[Path | None, typer.Option(help="drive configuration JSON")] = None,
+    out: Annotated[Path, typer.Option(help="output file (.csv or .parquet)")] = Path("estimates.csv"),
+) -> None:
+    """Run an estimator offline on recorded data (row k: y_k and the u_k applied from k to k+1)."""
+    from pmsm.io import read_recorded, write_table
+    from pmsm.simulation import estimate_offline
+
+    _names(estimator, ESTIMATORS, "estimator")
+    _names(scenario, SCENARIOS, "scenario")
+    if out.suffix not in (".csv", ".parquet"):
+        _fail(f"--out {out}: use a .csv or .parquet file name")
+    cfg = _config(config)
+    rec = read_recorded(recorded)
+    xh, Ph, _ = estimate_offline(rec.y, rec.u, estimator=estimator, scenario=scenario, config=cfg)
+    cols = {"t": rec.t}
+    for k, name in enumerate(("i_alpha", "i_beta", "omega", "theta")):
+        cols[name] = xh[:, k]
+    for k, name in enumerate(("i_alpha", "i_beta", "omega", "theta")):
+        cols[f"var_{name}"] = Ph[:, k, k]
+    write_table(out, cols)
+    typer.echo(f"wrote {out} ({len(rec)} rows)")
+
+
+@app.command("bench")
+def bench_cmd(
+    batch_runs: Annotated[int, typer.Option(help="runs in the batch measurement")] = 2000,
+    steps: Annotated[int, typer.Option(help="steps per run")] = 16000,
+    controllers: Annotated[str, typer.Option(help="controllers to time single-trajectory (comma-separated)")] = "",
+    as_json: Annotated[bool, typer.Option("--json", help="print only a JSON object on stdout")] = False,
+) -> None:
+    """Closed-loop steps per second (plant + EKF + PI): one trajectory on one thread, and a batch on all cores."""
+    from pmsm.bench import bench_batch, bench_single
+
+    if batch_runs < 1 or steps < 4:
+        _fail("--batch-runs must be >= 1 and --steps >= 4")
+    ctrls = _names(controllers, CONTROLLERS, "controller") if controllers else []
+    single = bench_single("pi", steps)
+    batch = bench_batch(batch_runs, steps)
+    result = {
+        "single_steps_per_s": single,
+        "batch_steps_per_s": batch["steps_per_s"],
+        "batch_runs": batch_runs,
+        "batch_steps_per_run": steps,
+        "batch_wall_s": batch["wall_s"],
+        "threads": batch["threads"],
+        "controllers": {c: bench_single(c, steps) for c in ctrls},
+    }
+    if as_json:
+        typer.echo(json.dumps(result, indent=1))
+        return
+    typer.echo(f"single trajectory (1 thread, plant + EKF + PI): {single / 1e6:.2f} M steps/s")
+    typer.echo(
+        f"batch {batch_runs} runs x {steps} steps on {batch['threads']} threads: "
+        f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.2f} s"
+    )
+    for c, sps in result["controllers"].items():
+        typer.echo(f"  {c:<10} with EKF, single trajectory: {sps / 1e6:.3f} M steps/s = {1e6 / sps:.2f} us/step")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the app, turning every user error into one line on stderr and exit code 2.
+
+    Click's exceptions are recognised by their interface (``format_message``, ``exit_code``) because
+    typer releases differ in whether they vendor click.
+    """
+    from pmsm.io import RecordedDataError
+
+    command = typer.main.get_command(app)
+    args = sys.argv[1:] if argv is None else list(argv)
+    if not args:
+        args = ["--help"]
+    try:
+        rv = command.main(args=args, prog_name="pmsm", standalone_mode=False)
+    except (UserError, RecordedDataError, ValueError, ValidationError) as e:
+        text = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"error: {text}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("interrupted; results written so far are kept", file=sys.stderr)
+        sys.exit(130)
+    except Exception as e:
+        if type(e).__name__ == "Abort":
+            print("aborted", file=sys.stderr)
+            sys.exit(130)
+        if hasattr(e, "format_message") and hasattr(e, "exit_code"):
+            msg = " ".join(e.format_message().split())
+            ctx = getattr(e, "ctx", None)
+            where = f"pmsm {ctx.info_name} --help" if ctx is not None and ctx.info_name != "pmsm" else "pmsm --help"
+            print(f"error: {msg} (see `{where}`)", file=sys.stderr)
+            sys.exit(2)
+        raise
+    if isinstance(rv, int) and rv != 0:
+        sys.exit(rv)

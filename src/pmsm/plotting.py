@@ -1,0 +1,76 @@
+"""Figures: one trajectory (speed, wrapped angle error with its 2-sigma band, inputs) and loss distributions."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from pmsm.simulation import StudyResult, Trajectory
+
+__all__ = ["plot_loss_distributions", "plot_trajectory"]
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * a))
+
+
+def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "") -> None:
+    """Speed (true, estimated, requested), wrapped theta error with +-2 sigma, and the inputs."""
+    d = tr.data
+    t = d["t"]
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
+    ax[0].plot(t, d["omega"], label="true omega", lw=1.2)
+    ax[0].plot(t, d["omega_hat"], label="estimated omega", lw=1.0, alpha=0.8)
+    ax[0].axhline(tr.omega_bar, color="k", ls="--", lw=0.8, label="requested")
+    ax[0].set_ylabel("omega [rad/s]")
+    ax[0].legend(loc="best", fontsize=8)
+    err = _wrap(d["theta_hat"] - d["theta"])
+    sig = 2.0 * np.sqrt(np.clip(d["var_theta"], 0.0, None))
+    ax[1].fill_between(
+        t, -np.minimum(sig, math.pi), np.minimum(sig, math.pi), color="C1", alpha=0.25, label="+-2 sigma"
+    )
+    ax[1].plot(t, err, color="C1", lw=1.0, label="theta error (wrapped)")
+    ax[1].set_ylim(-math.pi, math.pi)
+    ax[1].set_ylabel("theta_hat - theta [rad]")
+    ax[1].legend(loc="best", fontsize=8)
+    ax[2].plot(t, d["u_alpha"], lw=0.8, label="u_alpha")
+    ax[2].plot(t, d["u_beta"], lw=0.8, label="u_beta")
+    ax[2].set_ylabel("u [V]")
+    ax[2].set_xlabel("t [s]")
+    ax[2].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) -> None:
+    """Per scenario, the empirical complementary CDF of the loss for each controller/estimator.
+
+    A log-log survival plot shows the rare wrong-direction runs as the heavy right tail that
+    dominates the mean, which a box plot would hide.
+    """
+    scenarios = list(dict.fromkeys(r.scenario for r in results))
+    fig, axes = plt.subplots(
+        1, len(scenarios), figsize=(4.2 * len(scenarios), 3.6), squeeze=False, constrained_layout=True
+    )
+    for ax, sc in zip(axes[0], scenarios, strict=True):
+        for r in (r for r in results if r.scenario == sc):
+            ok = r.per_run["diverged"] == 0
+            loss = np.sort(r.per_run["loss"][ok])
+            surv = 1.0 - np.arange(loss.size) / loss.size
+            ax.loglog(loss, surv, lw=1.2, label=f"{r.controller}/{r.estimator}")
+        ax.set_title(sc, fontsize=9)
+        ax.set_xlabel("loss per run")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("fraction of runs with loss >= x")
+    axes[0][-1].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
