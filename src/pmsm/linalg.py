@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from pmsm.jit import inline_kernel, kernel
+from pmsm.jit import inline_kernel
 
 __all__ = ["chol_solve_quad", "inv2", "sandwich_add4", "symmetrize"]
 
@@ -54,30 +54,33 @@ def inv2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, f
     return d * r, -b * r, -c * r, a * r, det
 
 
-@kernel
+@inline_kernel
 def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: np.ndarray) -> float:
-    """``e' P^-1 e`` over the trailing block ``[start:, start:]`` by Cholesky; NaN if not PD.
+    """``e' P^-1 e`` over the trailing block ``[start:, start:]``; NaN if that block is not PD.
 
+    Square-root-free Cholesky ``P = L D L'`` (unit lower ``L``; ``D`` kept on L's diagonal), then
+    ``e' P^-1 e = sum_i w_i^2 / D_i`` with ``L w = e``. Inlined, so a constant ``start`` unrolls the loops.
     ``L`` (n x n) and ``w`` (n,) are scratch.
     """
     n = P.shape[0]
     for j in range(start, n):
-        s = P[j, j]
+        dj = P[j, j]
         for k in range(start, j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
+            dj -= L[j, k] * L[j, k] * L[k, k]
+        if not dj > 0.0:
             return math.nan
-        L[j, j] = math.sqrt(s)
+        L[j, j] = dj
+        inv = 1.0 / dj
         for i in range(j + 1, n):
             s = P[i, j]
             for k in range(start, j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
-    q = 0.0  # forward substitution L w = e, then e' P^-1 e = |w|^2
+                s -= L[i, k] * L[j, k] * L[k, k]
+            L[i, j] = s * inv
+    q = 0.0
     for i in range(start, n):
         s = e[i]
         for k in range(start, i):
             s -= L[i, k] * w[k]
-        w[i] = s / L[i, i]
-        q += w[i] * w[i]
+        w[i] = s
+        q += s * s / L[i, i]
     return q

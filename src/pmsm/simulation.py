@@ -166,17 +166,12 @@ def run_study(
     sc = loop.scenario
     out = np.empty((runs, len(METRICS)))
     run_ids = np.arange(first_run, first_run + runs, dtype=np.int64)
+    args = (loop.pp, loop.ep, loop.cp, sc.x0, sc.P0, loop.F0, sc.omega_bar, n_steps, seed)
+    k.run_batch(*args, run_ids[:0], loop.cw_size, out[:0])  # compile outside the timing
     t0 = time.perf_counter()
     for lo in range(0, runs, chunk_size):
         hi = min(lo + chunk_size, runs)
-        run_parallel(
-            k,
-            (loop.pp, loop.ep, loop.cp, sc.x0, sc.P0, loop.F0, sc.omega_bar, n_steps, seed),
-            run_ids[lo:hi],
-            (loop.cw_size,),
-            out[lo:hi],
-            threads,
-        )
+        run_parallel(k, args, run_ids[lo:hi], (loop.cw_size,), out[lo:hi], threads)
         if sink is not None:
             sink(_rows(out[lo:hi], run_ids[lo:hi], q))
         if progress is not None:
