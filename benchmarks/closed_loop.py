@@ -1,0 +1,59 @@
+"""Closed-loop throughput: plant + 4-state EKF + PI, single trajectory and the 10,000 x 16,000 batch.
+
+    python benchmarks/closed_loop.py [--batch-runs 10000] [--update-readme]
+
+Prints the figures with the machine they came from; ``--update-readme`` writes them into README's
+``bench`` block. Controllers named with ``--controllers`` are timed single-trajectory too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+from pathlib import Path
+
+from pmsm.bench import bench_batch, bench_single
+from pmsm.report import replace_block
+
+
+def machine() -> str:
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batch-runs", type=int, default=10000)
+    ap.add_argument("--steps", type=int, default=16000)
+    ap.add_argument("--controllers", default="pi,oracle")
+    ap.add_argument("--update-readme", action="store_true")
+    args = ap.parse_args()
+    single = bench_single("pi", args.steps)
+    batch = bench_batch(args.batch_runs, args.steps)
+    rows = [
+        "| measurement | figure |",
+        "|---|---|",
+        f"| single trajectory, 1 thread (plant + EKF + PI) | {single / 1e6:.2f} M steps/s |",
+        f"| batch {args.batch_runs} runs x {args.steps} steps, {batch['threads']} threads | "
+        f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.1f} s |",
+    ]
+    for c in [c for c in args.controllers.split(",") if c]:
+        sps = bench_single(c, args.steps)
+        rows.append(f"| controller `{c}` + EKF, single trajectory | {sps / 1e6:.3f} M steps/s "
+                    f"({1e6 / sps:.2f} us per closed-loop step) |")
+    text = "\n".join(rows) + f"\n\nMachine: {machine()}."
+    print(text)
+    if args.update_readme:
+        replace_block("README.md", "bench", text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""Markdown tables from study records (the dicts of :meth:`pmsm.simulation.StudyResult.record`).
+
+README's results tables are written by ``examples/readme_results.py`` through :func:`results_table`
+between ``<!-- name:begin -->`` / ``<!-- name:end -->`` markers; a test re-renders them from the stored
+JSON so the README cannot drift from the data.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+__all__ = ["replace_block", "results_table"]
+
+
+def _g(x: float, digits: int = 4) -> str:
+    return "nan" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
+
+
+def results_table(records: list[dict]) -> str:
+    """One row per record: loss mean ± s.e., median, p95, wrong direction with its 95% Wilson CI, RMSE, NEES."""
+    head = ("| scenario | controller | estimator | runs | loss mean ± s.e. | median | p95 | speed loss | "
+            "wrong direction | rate [95% CI] | diverged | RMSE ω | RMSE θ | NEES |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in records:
+        lo, hi = r["wrong_direction_ci95"]
+        lines.append(
+            f"| {r['scenario']} | {r['controller']} | {r['estimator']} | {r['runs']} | "
+            f"{_g(r['loss_mean'])} ± {_g(r['loss_sem'], 2)} | {_g(r['loss_median'])} | {_g(r['loss_p95'])} | "
+            f"{_g(r['speed_loss_mean'])} | {r['wrong_direction']} | "
+            f"{100 * r['wrong_direction_rate']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}] | {r['diverged']} | "
+            f"{_g(r['rmse_omega'], 3)} | {_g(r['rmse_theta'], 3)} | {_g(r['nees_mean'], 3)} |"
+        )
+    return "\n".join(lines)
+
+
+def replace_block(path: str | Path, name: str, body: str) -> None:
+    """Replace the text between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in ``path``."""
+    p = Path(path)
+    text = p.read_text()
+    pattern = re.compile(rf"(<!-- {re.escape(name)}:begin -->).*?(<!-- {re.escape(name)}:end -->)", re.S)
+    if not pattern.search(text):
+        raise ValueError(f"{p} has no block {name!r}; add <!-- {name}:begin --> and <!-- {name}:end --> lines")
+    p.write_text(pattern.sub(lambda m: m.group(1) + "\n" + body + "\n" + m.group(2), text))
