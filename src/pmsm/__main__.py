@@ -1,0 +1,3 @@
+from pmsm.cli import main
+
+main()

@@ -1,0 +1,49 @@
+"""README cannot drift: its tables are re-rendered from the stored results, its code runs."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from pmsm.report import replace_block, results_table
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+
+
+def _block(text: str, name: str) -> str:
+    m = re.search(rf"<!-- {name}:begin -->\n(.*?)\n<!-- {name}:end -->", text, re.S)
+    assert m, f"README has no {name} block"
+    return m.group(1)
+
+
+def test_baseline_table_is_rendered_from_the_stored_results():
+    records = json.loads((ROOT / "docs/results/baseline.json").read_text())
+    assert _block(README.read_text(), "baseline") == results_table(records)
+    scenarios = {r["scenario"] for r in records}
+    assert scenarios == {"seed-ptheta-0.01", "seed-ptheta-1", "seed-ptheta-10"}
+    assert all(r["runs"] >= 1000 for r in records)
+
+
+def test_readme_figures_exist():
+    for name in re.findall(r"\]\((docs/figures/[^)]+)\)", README.read_text()):
+        assert (ROOT / name).stat().st_size > 10_000, name
+
+
+def test_readme_python_example_runs():
+    code = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert code
+    for snippet in code:
+        exec(compile(snippet, "README.md", "exec"), {})
+
+
+def test_replace_block(tmp_path):
+    p = tmp_path / "x.md"
+    p.write_text("a\n<!-- t:begin -->\nold\n<!-- t:end -->\nb\n")
+    replace_block(p, "t", "new\nlines")
+    assert p.read_text() == "a\n<!-- t:begin -->\nnew\nlines\n<!-- t:end -->\nb\n"
+    with pytest.raises(ValueError, match="no block 'u'"):
+        replace_block(p, "u", "x")
