@@ -145,7 +145,7 @@ def test_config_box_limit_is_used(capsys, tmp_path):
 def test_simulate_then_estimate_round_trip(capsys, tmp_path):
     run_csv = tmp_path / "run.csv"
     png = tmp_path / "run.png"
-    code, out, _ = run(
+    code, _out, _ = run(
         capsys,
         "simulate",
         "--scenario",
