@@ -49,12 +49,13 @@ METRICS = (
 )
 M = {name: k for k, name in enumerate(METRICS)}
 
-#: Columns of a recorded trajectory (row t: truth x_t, belief x(t|t), input u_t, NIS of the update at t).
+#: Columns of a recorded trajectory (row t: truth x_t, belief x(t|t), input u_t, NIS of the update at t,
+#: measured currents y_t).
 TRAJECTORY = (
     "t", "i_alpha", "i_beta", "omega", "theta",
     "i_alpha_hat", "i_beta_hat", "omega_hat", "theta_hat",
     "var_i_alpha", "var_i_beta", "var_omega", "var_theta", "cov_omega_theta",
-    "u_alpha", "u_beta", "nis",
+    "u_alpha", "u_beta", "nis", "y_alpha", "y_beta",
 )  # fmt: skip
 
 
@@ -121,7 +122,7 @@ def kernels(spec: LoopSpec) -> Kernels:
             ctrl_step(cp, cw, xh, Ph, x, omega_bar, u)
             saturate(co, u)
             if record:
-                _record_row(traj, t, co.dt, x, xh, Ph, u, nis)
+                _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y)
             J_u += u[0] * u[0] + u[1] * u[1]
             normals(st, z)
             plant_step(pp, x, u, z, x_next, y)
@@ -152,7 +153,7 @@ def kernels(spec: LoopSpec) -> Kernels:
                 tail += x[2]
         if record:
             u[:] = math.nan
-            _record_row(traj, t, co.dt, x, xh, Ph, u, nis)
+            _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y)
         n = max(t, 1)
         tail_n = max(t - tail_start + 1, 1) if t >= tail_start else 1
         out[0] = J_w
@@ -210,7 +211,7 @@ def run_parallel(
 
 
 @inline_kernel
-def _record_row(traj, t, dt, x, xh, Ph, u, nis) -> None:
+def _record_row(traj, t, dt, x, xh, Ph, u, nis, y) -> None:
     r = traj[t]
     r[0] = t * dt
     for i in range(4):
@@ -221,6 +222,8 @@ def _record_row(traj, t, dt, x, xh, Ph, u, nis) -> None:
     r[14] = u[0]
     r[15] = u[1]
     r[16] = nis
+    r[17] = y[0]
+    r[18] = y[1]
 
 
 @cache
