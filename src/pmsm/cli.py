@@ -109,6 +109,11 @@ def _fmt(x: float, digits: int = 4) -> str:
     return f"{x:.{digits}g}"
 
 
+def _stdout() -> Console:
+    console = Console()
+    return console if console.is_terminal else Console(width=200)  # a pipe gets whole tables, not 80 columns
+
+
 def _print_table(scenario: str, records: list[dict]) -> None:
     r0 = records[0]
     t = Table(title=f"{scenario}: {r0['runs']} runs x {r0['horizon_s']:g} s, seed {r0['seed']}, q = {r0['q']:g}")
@@ -136,10 +141,7 @@ def _print_table(scenario: str, records: list[dict]) -> None:
             _fmt(r["rmse_omega"], 3), _fmt(r["rmse_theta"], 3), _fmt(r["nees_mean"], 3),
             f"{r['steps_per_s'] / 1e6:.2f}M",
         )  # fmt: skip
-    console = Console()
-    if not console.is_terminal:
-        console = Console(width=200)  # a pipe or file gets the whole table, not 80 columns
-    console.print(t)
+    _stdout().print(t)
 
 
 @app.command("compare")
@@ -293,6 +295,82 @@ def estimate_cmd(
         cols[f"var_{name}"] = Ph[:, k, k]
     write_table(out, cols)
     typer.echo(f"wrote {out} ({len(rec)} rows)")
+
+
+def _floats(text: str | None, flag: str) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"{flag} takes comma-separated numbers, got {text!r}")
+    if not values:
+        _fail(f"{flag} takes comma-separated numbers, got {text!r}")
+    return values
+
+
+@app.command("tune")
+def tune_cmd(
+    controller: Annotated[str, typer.Option(help="controller to tune")] = "lqg",
+    scenario: Annotated[str, typer.Option(help="scenario name(s), comma-separated, or 'all'")] = "seed-ptheta-10",
+    estimator: Annotated[str, typer.Option(help="estimator")] = "ekf",
+    v: Annotated[str | None, typer.Option(help="values of v, comma-separated")] = None,
+    h: Annotated[str | None, typer.Option(help="values of h, comma-separated")] = None,
+    lam: Annotated[str | None, typer.Option("--lambda", help="values of lambda, comma-separated")] = None,
+    runs: Annotated[int, typer.Option(help="runs per grid point and scenario")] = 500,
+    horizon: Annotated[float, typer.Option(help="horizon in seconds")] = 2.0,
+    seed: Annotated[int, typer.Option(help="tuning seed (the study uses seed 0: keep them apart)")] = 1000,
+    objective: Annotated[
+        str,
+        typer.Option(help="loss_mean, loss_median, wrong_direction_rate or speed_loss_mean (summed over scenarios)"),
+    ] = "loss_mean",
+    as_json: Annotated[bool, typer.Option("--json", help="print only a JSON list of records, best first")] = False,
+) -> None:
+    """Grid search of v, h and lambda on tuning seeds; prints every point, best first."""
+    from pmsm.tuning import tune
+
+    _names(controller, CONTROLLERS, "controller")
+    _names(estimator, ESTIMATORS, "estimator")
+    scs = _scenarios(scenario)
+    if seed == 0:
+        _fail("--seed 0 is the study seed; tune on another seed (default 1000) so tuning and study runs differ")
+    grid: dict[str, list] = {}
+    for flag, key, text in (("--v", "v", v), ("--h", "h", h), ("--lambda", "lam", lam)):
+        values = _floats(text, flag)
+        if values is not None:
+            if key not in CONTROLLERS[controller].options:
+                _fail(f"{flag} is not an option of controller {controller!r}")
+            grid[key] = [int(x) for x in values] if key == "h" else values
+    if not grid:
+        _fail("give at least one of --v, --h, --lambda with the values to try, e.g. --v 1e-4,1e-3")
+    with _progress() as prog:
+        task = prog.add_task(f"tune {controller}", total=math.prod(len(x) for x in grid.values()))
+        records = tune(
+            controller,
+            scs,
+            grid,
+            estimator=estimator,
+            runs=runs,
+            horizon_s=horizon,
+            seed=seed,
+            objective=objective,
+            progress=lambda done, total: prog.update(task, completed=done),
+        )
+    if as_json:
+        typer.echo(json.dumps(records, indent=1))
+        return
+    t = Table(
+        title=f"tune {controller}/{estimator} on {', '.join(scs)}: {runs} runs x {horizon:g} s, "
+        f"seed {seed}, objective {objective} (best first)"
+    )
+    cols = [c for c in records[0] if c not in ("controller", "estimator", "seed", "runs")]
+    for c in cols:
+        t.add_column(c, justify="right")
+    for r in records:
+        t.add_row(*[_fmt(r[c]) if isinstance(r[c], float) else str(r[c]) for c in cols])
+    _stdout().print(t)
+    best = {k: records[0][k] for k in grid}
+    typer.echo("best: " + " ".join(f"--{'lambda' if k == 'lam' else k} {x:g}" for k, x in best.items()))
 
 
 @app.command("bench")

@@ -20,8 +20,10 @@ def _g(x: float, digits: int = 4) -> str:
 
 def results_table(records: list[dict]) -> str:
     """One row per record: loss mean ± s.e., median, p95, wrong direction with its 95% Wilson CI, RMSE, NEES."""
-    head = ("| scenario | controller | estimator | runs | loss mean ± s.e. | median | p95 | speed loss | "
-            "wrong direction | rate [95% CI] | diverged | RMSE ω | RMSE θ | NEES |")
+    head = (
+        "| scenario | controller | estimator | runs | loss mean ± s.e. | median | p95 | speed loss | "
+        "wrong direction | rate [95% CI] | diverged | RMSE ω | RMSE θ | NEES |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in records:
         lo, hi = r["wrong_direction_ci95"]

@@ -1,0 +1,212 @@
+"""Finite-horizon discrete LQ: the Riccati recursion of section 2.1, compiled, with model uncertainty.
+
+Problem. For ``z_{k+1} = A z_k + B u_k`` minimise ``sum_{k=1..h} z_k' Xi z_k + sum_{k=0..h-1} u_k' Upsilon u_k``.
+Dynamic programming from the end (``S_h = Xi``) gives, for ``k = h-1, ..., 0``::
+
+    G_k = B' S_{k+1} B + Upsilon
+    L_k = -G_k^{-1} B' S_{k+1} A                                   (u_k = L_k z_k)
+    S_k = A' (S_{k+1} - S_{k+1} B G_k^{-1} B' S_{k+1}) A + Xi       (section 2.1)
+
+The recursion is evaluated in the equivalent "Joseph" form ``S_k = F' S_{k+1} F + L_k' Upsilon L_k + Xi`` with
+``F = A + B L_k``: a sum of PSD terms, so ``S`` stays symmetric PSD in floating point even when ``Xi`` is
+singular and some modes are uncontrollable (the constant mode of an affine model, an angle with zero weight),
+where the subtraction form can lose definiteness. ``G_k >= Upsilon > 0``, so every stage is well posed
+for any finite ``h``; no regularisation is needed.
+
+Model uncertainty (cautious control, section 2.3). If ``A`` is random with mean ``Abar`` and ``B`` is known,
+the expected cost-to-go ``E[z' A' S A z] = z' (Abar' S Abar + E[D' S D]) z`` with ``D = A - Abar``. When ``D``
+is non-zero only in the rows ``rows`` (``r`` of them), ``E[D' S D] = sum_{a,b} S[rows_a, rows_b] C[a, b]``
+with the moment tensor ``C[a, b] = E[D[rows_a, :]' D[rows_b, :]]`` (``r x r`` blocks of ``n x n``), which is
+computed once and reused at every stage. Since ``B`` is known, ``E[B' S A] = B' S Abar`` and
+``S_k = E[(A + B L_k)' S_{k+1} (A + B L_k)] + L_k' Upsilon L_k + Xi``
+``= F' S_{k+1} F + sum_{a,b} S_{k+1}[rows_a, rows_b] C[a, b] + L_k' Upsilon L_k + Xi`` (``F = Abar + B L_k``):
+the uncertain directions are penalised at every stage (the multiple-model / white parameter noise
+approximation of cautious control). With ``r = 0`` this is the ordinary recursion.
+
+Outputs of the kernel (:func:`riccati_kernel`): the first-step gain ``L_0``, the *predicted-state gain*
+``K = -G_0^{-1} B' S_1`` (so ``u_0 = K E[A z_0]``, which for a known ``A`` is ``L_0 z_0``), ``S_1`` and ``S_0``.
+The kernel is compiled per ``(n, m)`` with the sizes as compile-time constants, so the small loops unroll.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import cache
+
+import numpy as np
+from numba import njit
+
+__all__ = ["dlq_gain", "riccati_kernel", "riccati_work_size"]
+
+
+def riccati_work_size(n: int, m: int) -> int:
+    """Length of the scratch array the kernel of :func:`riccati_kernel` needs for ``n`` states and ``m`` inputs."""
+    return 2 * n * m + 3 * m * m + 2 * n * n
+
+
+@njit(cache=True)
+def _spd_inverse(G: np.ndarray, Ginv: np.ndarray, Lc: np.ndarray) -> None:
+    """``Ginv = G^{-1}`` for a small symmetric positive definite ``G`` (Cholesky); ``Lc`` is scratch."""
+    m = G.shape[0]
+    if m == 1:
+        Ginv[0, 0] = 1.0 / G[0, 0]
+        return
+    if m == 2:
+        det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+        r = 1.0 / det
+        Ginv[0, 0] = G[1, 1] * r
+        Ginv[1, 1] = G[0, 0] * r
+        Ginv[0, 1] = -G[0, 1] * r
+        Ginv[1, 0] = -G[1, 0] * r
+        return
+    for j in range(m):  # G = Lc Lc'
+        s = G[j, j]
+        for k in range(j):
+            s -= Lc[j, k] * Lc[j, k]
+        Lc[j, j] = np.sqrt(s)
+        for i in range(j + 1, m):
+            s = G[i, j]
+            for k in range(j):
+                s -= Lc[i, k] * Lc[j, k]
+            Lc[i, j] = s / Lc[j, j]
+        for i in range(j):
+            Lc[i, j] = 0.0
+    for col in range(m):  # solve Lc Lc' x = e_col
+        for i in range(m):
+            s = 1.0 if i == col else 0.0
+            for k in range(i):
+                s -= Lc[i, k] * Ginv[k, col]
+            Ginv[i, col] = s / Lc[i, i]
+        for i in range(m - 1, -1, -1):
+            s = Ginv[i, col]
+            for k in range(i + 1, m):
+                s -= Lc[k, i] * Ginv[k, col]
+            Ginv[i, col] = s / Lc[i, i]
+
+
+@cache
+def riccati_kernel(n: int, m: int) -> Callable[..., None]:
+    """The recursion compiled for ``n`` states and ``m`` inputs (compile-time sizes, about 3x faster).
+
+    Signature ``(A, B, Xi, Upsilon, h, rows, C, L, K, S_next, S, work)``: run ``h >= 1`` stages from
+    ``S_h = Xi``, allocation-free. ``A`` (n, n) is the (mean) model, ``B`` (n, m), ``Xi`` (n, n) PSD,
+    ``Upsilon`` (m, m) PD; ``rows`` (r,) int64 and ``C`` (r, r, n, n) describe the model uncertainty (module
+    docstring; ``r = 0`` for none). Writes ``L`` (m, n) = ``L_0``, ``K`` (m, n) = ``-G_0^{-1} B' S_1``,
+    ``S_next`` = ``S_1`` and ``S`` = ``S_0``; ``work`` has :func:`riccati_work_size` ``(n, m)`` entries.
+    """
+
+    @njit(cache=True)
+    def riccati(A, B, Xi, Upsilon, h, rows, C, L, K, S_next, S, work):
+        r = rows.shape[0]
+        o = 0
+        SB = work[o : o + n * m].reshape(n, m)
+        o += n * m
+        M = work[o : o + n * m].reshape(m, n)
+        o += n * m
+        G = work[o : o + m * m].reshape(m, m)
+        o += m * m
+        Ginv = work[o : o + m * m].reshape(m, m)
+        o += m * m
+        Lc = work[o : o + m * m].reshape(m, m)
+        o += m * m
+        F = work[o : o + n * n].reshape(n, n)
+        o += n * n
+        SF = work[o : o + n * n].reshape(n, n)
+        for i in range(n):
+            for j in range(n):
+                S[i, j] = Xi[i, j]
+        for _stage in range(h):
+            for i in range(n):
+                for j in range(n):
+                    S_next[i, j] = S[i, j]
+            # SB = S_next B, G = B' SB + Upsilon, M = SB' A = B' S_next A
+            for i in range(n):
+                for j in range(m):
+                    s = 0.0
+                    for k in range(n):
+                        s += S_next[i, k] * B[k, j]
+                    SB[i, j] = s
+            for i in range(m):
+                for j in range(m):
+                    s = Upsilon[i, j]
+                    for k in range(n):
+                        s += B[k, i] * SB[k, j]
+                    G[i, j] = s
+            for i in range(m):
+                for j in range(n):
+                    s = 0.0
+                    for k in range(n):
+                        s += SB[k, i] * A[k, j]
+                    M[i, j] = s
+            _spd_inverse(G, Ginv, Lc)
+            # L = -G^-1 M, K = -G^-1 SB'
+            for i in range(m):
+                for j in range(n):
+                    s = 0.0
+                    sk = 0.0
+                    for k in range(m):
+                        s += Ginv[i, k] * M[k, j]
+                        sk += Ginv[i, k] * SB[j, k]
+                    L[i, j] = -s
+                    K[i, j] = -sk
+            # F = A + B L, S = F' S_next F + L' Upsilon L + Xi + sum_ab S_next[ra, rb] C[a, b]
+            for i in range(n):
+                for j in range(n):
+                    s = A[i, j]
+                    for k in range(m):
+                        s += B[i, k] * L[k, j]
+                    F[i, j] = s
+            for i in range(n):
+                for j in range(n):
+                    s = 0.0
+                    for k in range(n):
+                        s += S_next[i, k] * F[k, j]
+                    SF[i, j] = s
+            for i in range(n):
+                for j in range(i, n):
+                    s = Xi[i, j]
+                    for k in range(n):
+                        s += F[k, i] * SF[k, j]
+                    for k in range(m):
+                        t = 0.0
+                        for q in range(m):
+                            t += Upsilon[k, q] * L[q, j]
+                        s += L[k, i] * t
+                    for a in range(r):
+                        for b in range(r):
+                            s += S_next[rows[a], rows[b]] * C[a, b, i, j]
+                    S[i, j] = s
+                    S[j, i] = s
+
+    return riccati
+
+
+def dlq_gain(
+    A: np.ndarray, B: np.ndarray, Xi: np.ndarray, Upsilon: np.ndarray, h: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """First-step gain ``L`` (``u_0 = L z_0``) and cost matrix ``S_0`` of the ``h``-step LQ problem.
+
+    ``control.dlqr`` returns ``K`` with ``u = -K x``: for a long horizon ``L -> -K``.
+    """
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float)
+    if B.ndim == 1:
+        B = B[:, None]
+    Xi = np.ascontiguousarray(Xi, dtype=float)
+    Upsilon = np.ascontiguousarray(np.atleast_2d(Upsilon), dtype=float)
+    n, m = B.shape
+    if A.shape != (n, n) or Xi.shape != (n, n) or Upsilon.shape != (m, m):
+        raise ValueError(f"inconsistent shapes A {A.shape}, B {B.shape}, Xi {Xi.shape}, Upsilon {Upsilon.shape}")
+    if not (isinstance(h, int | np.integer) and h >= 1):
+        raise ValueError(f"h must be an integer >= 1, got {h!r}")
+    if np.any(np.linalg.eigvalsh(0.5 * (Upsilon + Upsilon.T)) <= 0.0):
+        raise ValueError("Upsilon must be positive definite")
+    L = np.empty((m, n))
+    K = np.empty((m, n))
+    S1 = np.empty((n, n))
+    S = np.empty((n, n))
+    riccati_kernel(n, m)(
+        A, B, Xi, Upsilon, int(h), np.zeros(0, dtype=np.int64), np.zeros((0, 0, n, n)), L, K, S1, S,
+        np.empty(riccati_work_size(n, m)),
+    )  # fmt: skip
+    return L, S

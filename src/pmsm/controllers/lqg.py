@@ -1,0 +1,247 @@
+"""Certainty-equivalent receding-horizon LQG (section 2.1) and the LQ machinery the cautious and dual controllers share.
+
+At every sample the controller takes the estimator's mean ``xh = x(t|t)`` (the first moment only: certainty
+equivalence), linearises model (3) there, solves the ``h``-step LQ problem of section 2.1 for the loss
+``(omega - omega_bar)^2 + v |u|^2`` and applies the first input (receding horizon), then the voltage limit.
+
+Tracking and the affine term (NOTES.md). With ``A = jacobian_A(xh)`` and the constant ``B`` the model about
+``xh`` is ``x_{t+1} = g(xh, 0) + A (x - xh) + B u``. In ``z = x - x_bar`` it reads ``z_{t+1} = A z + B u + k``
+with ``k = g(xh, 0) - x_bar + A (x_bar - xh)``, so the augmented state ``z~ = [z; 1]`` has the linear model
+``z~_{t+1} = [[A, k], [0, 1]] z~ + [B; 0] u``: the affine term and the reference enter exactly. ``Xi`` weights
+``z_omega`` only (weight 1, as in the loss) and ``Upsilon = v I``. Only ``omega`` is weighted, so the other
+components of ``x_bar`` are free: any choice gives the same optimal ``u`` (it is an affine change of the
+coordinates of the augmented state). We take ``x_bar = [0, 0, omega_bar, theta_hat]``.
+
+Structure (speed). For the surface machine ``A(x) = T A_dq T'`` with ``T = blockdiag(R(theta), 1, 1)`` and
+``R`` the inverse Park rotation, ``B = T B R'`` and ``Xi``, ``Upsilon`` are rotation invariant. So the LQ problem
+is solved in the d-q frame of ``theta_hat`` and the input rotated back, ``u = R(theta_hat) u_dq``; this is
+exactly the alpha-beta problem (the tests check it against ``jacobian_A`` and :func:`pmsm.controllers.lq.dlq_gain`).
+In that frame, with ``x_bar = [0, 0, omega_bar, theta_hat]``::
+
+    state  z~ = [i_d, i_q, omega - omega_bar, theta - theta_hat, 1]
+    A~ = [[a, 0,  0,  b omega_hat,  0                 ],
+          [0, a, -b,  0,           -b omega_bar       ],
+          [0, e,  d, -e i_d,        (d - 1) omega_bar ],
+          [0, 0, dt,  1,            dt omega_bar      ],
+          [0, 0,  0,  0,            1                 ]],   B~ = [[c, 0], [0, c], [0, 0], [0, 0], [0, 0]]
+
+``A~`` depends on the estimate only through ``b omega_hat`` and ``-e i_d`` (the angle column): the
+current, speed and affine structure is the same at every sample.
+
+Well-posedness. The constant mode (eigenvalue 1) is uncontrollable and the angle (eigenvalue 1) has no weight,
+so the infinite-horizon problem is not well posed: holding ``omega_bar`` takes a steady voltage whose cost grows
+without bound with the horizon. The finite horizon has none of this: ``B' S B + Upsilon >= v I`` at every stage
+and the recursion is run in a PSD-preserving form (:mod:`pmsm.controllers.lq`), so no regularisation is needed.
+Note that ``h = 1`` gives ``u = 0`` (the input reaches ``omega`` after two steps); ``h >= 2`` is useful.
+
+First step. The kernel returns ``K = -(B' S_1 B + Upsilon)^{-1} B' S_1``; ``u_dq = K E[z~_{t+1} | u = 0]``, which
+for certainty equivalence is ``K A~ z~_t = L z~_t`` (section 2.1). The cautious controller uses the same
+call with its own expectation (:mod:`pmsm.controllers.cautious`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from pmsm.controllers.lq import riccati_kernel, riccati_work_size
+from pmsm.inverter import saturate
+from pmsm.params import Coeffs, DriveConfig, coeffs
+from pmsm.plugins import Controller
+
+__all__ = ["LQG", "LQParams", "check_h", "check_lam", "check_v", "lq_params"]
+
+N_Z = 5  # augmented state [i_d, i_q, omega - omega_bar, theta - theta_hat, 1]
+N_U = 2
+DEFAULT_V = 1e-4
+DEFAULT_H = 20
+
+
+class LQParams(NamedTuple):
+    co: Coeffs
+    v: float  # Upsilon = v I
+    h: int  # horizon in samples
+    B: np.ndarray  # (5, 2) input matrix of the augmented d-q model
+    Xi: np.ndarray  # (5, 5): 1 on the omega entry
+    Upsilon: np.ndarray  # (2, 2)
+    rows: np.ndarray  # (3,) int64: the rows of A~ that depend on the angle hypothesis
+    no_rows: np.ndarray  # (0,) int64: certainty equivalence
+    no_moments: np.ndarray  # (0, 0, 5, 5)
+
+
+def _number(x: object) -> bool:
+    return not isinstance(x, bool) and isinstance(x, int | float | np.integer | np.floating) and math.isfinite(x)
+
+
+def check_v(v: object) -> float:
+    if not _number(v) or v <= 0:
+        raise ValueError(f"v (input weight, Upsilon = v I) must be a finite number > 0, got {v!r}")
+    return float(v)
+
+
+def check_h(h: object) -> int:
+    if not _number(h) or h != int(h) or h < 1:
+        raise ValueError(f"h (horizon in samples) must be an integer >= 1, got {h!r}")
+    return int(h)
+
+
+def check_lam(lam: object) -> float:
+    if not _number(lam) or lam < 0:
+        raise ValueError(f"lam (dual weight) must be a finite number >= 0, got {lam!r}")
+    return float(lam)
+
+
+def lq_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> LQParams:
+    """Validated parameters of the d-q LQ problem (``v > 0``, integer ``h >= 1``)."""
+    v = check_v(v)
+    h = check_h(h)
+    co = coeffs(config)
+    B = np.zeros((N_Z, N_U))
+    B[0, 0] = B[1, 1] = co.c
+    Xi = np.zeros((N_Z, N_Z))
+    Xi[2, 2] = 1.0
+    return LQParams(
+        co, v, h, B, Xi, v * np.eye(N_U), np.array([0, 1, 2], dtype=np.int64), np.zeros(0, dtype=np.int64),
+        np.zeros((0, 0, N_Z, N_Z)),
+    )  # fmt: skip
+
+
+def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> LQParams:
+    return lq_params(config, v, h)
+
+
+_riccati = riccati_kernel(N_Z, N_U)
+
+# work-array layout shared by the LQ-family controllers: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | Riccati
+_A = slice(0, 25)
+_Z0 = slice(25, 30)
+_Z1 = slice(30, 35)
+_L = slice(35, 45)
+_K = slice(45, 55)
+_S1 = slice(55, 80)
+_S0 = slice(80, 105)
+_RW = slice(105, 105 + riccati_work_size(N_Z, N_U))
+LQ_WORK = _RW.stop
+
+
+@njit(cache=True, inline="always")
+def hypothesis_model(co: Coeffs, cd: float, sd: float, omega: float, i_d_h: float, omega_bar: float, A) -> None:
+    """``A~`` of the hypothesis "true angle = theta_hat + delta" (``cd, sd = cos, sin delta``) in the frame of
+    ``theta_hat``: the model (3) linearised at that hypothesis' state (speed ``omega``, d current ``i_d_h`` in its
+    own frame), with ``x_bar = [0, 0, omega_bar, theta_hat + delta]``. ``delta = 0`` is the certainty-equivalent
+    model of the module docstring; the hypothesis rotates the back-EMF column and the torque row by ``delta``.
+    """
+    b = co.b
+    e = co.e
+    A[0, 0] = co.a
+    A[0, 1] = 0.0
+    A[0, 2] = b * sd
+    A[0, 3] = b * omega * cd
+    A[0, 4] = omega_bar * b * sd
+    A[1, 0] = 0.0
+    A[1, 1] = co.a
+    A[1, 2] = -b * cd
+    A[1, 3] = b * omega * sd
+    A[1, 4] = -omega_bar * b * cd
+    A[2, 0] = -e * sd
+    A[2, 1] = e * cd
+    A[2, 2] = co.d
+    A[2, 3] = -e * i_d_h
+    A[2, 4] = (co.d - 1.0) * omega_bar
+    A[3, 0] = 0.0
+    A[3, 1] = 0.0
+    A[3, 2] = co.dt
+    A[3, 3] = 1.0
+    A[3, 4] = co.dt * omega_bar
+    for j in range(4):
+        A[4, j] = 0.0
+    A[4, 4] = 1.0
+
+
+@njit(cache=True, inline="always")
+def matvec_add(A, z, w: float, out) -> None:
+    """``out += w A z`` for the 5x5 model and a 5-vector."""
+    for i in range(N_Z):
+        s = 0.0
+        for j in range(N_Z):
+            s += A[i, j] * z[j]
+        out[i] += w * s
+
+
+@njit(cache=True)
+def ce_setup(p: LQParams, ws, xh, omega_bar: float) -> tuple[float, float]:
+    """Certainty-equivalent model and free prediction into ``ws``; returns ``cos, sin theta_hat``."""
+    c = math.cos(xh[3])
+    s = math.sin(xh[3])
+    i_d = c * xh[0] + s * xh[1]
+    i_q = -s * xh[0] + c * xh[1]
+    A = ws[_A].reshape(N_Z, N_Z)
+    z0 = ws[_Z0]
+    z1 = ws[_Z1]
+    hypothesis_model(p.co, 1.0, 0.0, xh[2], i_d, omega_bar, A)
+    z0[0] = i_d
+    z0[1] = i_q
+    z0[2] = xh[2] - omega_bar
+    z0[3] = 0.0
+    z0[4] = 1.0
+    z1[:] = 0.0
+    matvec_add(A, z0, 1.0, z1)
+    return c, s
+
+
+@njit(cache=True)
+def lq_solve(p: LQParams, ws, rows, C) -> None:
+    """Run the Riccati recursion on the model in ``ws`` (with the uncertainty ``rows``, ``C``)."""
+    _riccati(
+        ws[_A].reshape(N_Z, N_Z), p.B, p.Xi, p.Upsilon, p.h, rows, C, ws[_L].reshape(N_U, N_Z),
+        ws[_K].reshape(N_U, N_Z), ws[_S1].reshape(N_Z, N_Z), ws[_S0].reshape(N_Z, N_Z), ws[_RW],
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def lq_action_dq(ws) -> tuple[float, float]:
+    """``u_dq = K E[z~_{t+1} | u = 0]`` from the last :func:`lq_solve`."""
+    K = ws[_K].reshape(N_U, N_Z)
+    z1 = ws[_Z1]
+    ud = 0.0
+    uq = 0.0
+    for j in range(N_Z):
+        ud += K[0, j] * z1[j]
+        uq += K[1, j] * z1[j]
+    return ud, uq
+
+
+@njit(cache=True, inline="always")
+def apply_dq(co: Coeffs, c: float, s: float, ud: float, uq: float, u) -> None:
+    """``u = R(theta_hat) u_dq``, then the voltage limit."""
+    u[0] = c * ud - s * uq
+    u[1] = s * ud + c * uq
+    saturate(co, u)
+
+
+@njit(cache=True)
+def lqg_init(p: LQParams, ws) -> None:
+    ws[:] = 0.0
+
+
+@njit(cache=True)
+def lqg_step(p: LQParams, ws, xh, Ph, x, omega_bar, u) -> None:
+    c, s = ce_setup(p, ws, xh, omega_bar)
+    lq_solve(p, ws, p.no_rows, p.no_moments)
+    ud, uq = lq_action_dq(ws)
+    apply_dq(p.co, c, s, ud, uq, u)
+
+
+LQG = Controller(
+    "lqg",
+    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate (section 2.1), "
+    f"v={DEFAULT_V:g} h={DEFAULT_H}",
+    lqg_init,
+    lqg_step,
+    make_params,
+    lambda params: LQ_WORK,
+    ("v", "h"),
+)
