@@ -154,8 +154,9 @@ def kernels(spec: LoopSpec) -> Kernels:
         if record:
             u[:] = math.nan
             _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y)
-        n = max(t, 1)
-        tail_n = max(t - tail_start + 1, 1) if t >= tail_start else 1
+        n_ok = t - 1 if diverged else t  # the sums hold steps 1..n_ok
+        n = max(n_ok, 1)
+        tail_n = max(n_ok - tail_start + 1, 1) if n_ok >= tail_start else 1
         out[0] = J_w
         out[1] = J_u
         out[2] = math.sqrt(se_w / n)

@@ -33,7 +33,7 @@ class MotorParams(BaseModel):
     estimator.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     Rs: float = Field(0.28, gt=0, description="stator resistance [ohm]")
     Ls: float = Field(0.003465, gt=0, description="stator inductance [H]")
@@ -85,7 +85,7 @@ def check_covariance(value: object, n: int, name: str, definite: bool) -> np.nda
 class NoiseModel(BaseModel):
     """Gaussian model (4): process noise Q on x = [i_alpha, i_beta, omega, theta], sensor noise R on y."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     Q: list[list[float]] = Field(
         default_factory=lambda: np.diag([0.0013, 0.0013, 5e-6, 1e-10]).tolist(),
@@ -118,7 +118,7 @@ class NoiseModel(BaseModel):
 class VoltageLimit(BaseModel):
     """The inverter limit: the circle |u| <= u_max (default 100 V) or the box |u_alpha|, |u_beta| <= u_max."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     kind: Literal["circle", "box"] = "circle"
     u_max: float | None = Field(None, gt=0, description="radius (circle) or half-width (box) [V]")
@@ -133,7 +133,7 @@ class VoltageLimit(BaseModel):
 class DriveConfig(BaseModel):
     """Everything that defines the drive: motor, noise, voltage limit and load torque."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     motor: MotorParams = Field(default_factory=MotorParams)
     noise: NoiseModel = Field(default_factory=NoiseModel)

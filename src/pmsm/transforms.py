@@ -20,7 +20,12 @@ def wrap_angle(theta: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     if -math.pi < theta <= math.pi:
         return theta
-    return theta - 2.0 * math.pi * math.ceil((theta - math.pi) / (2.0 * math.pi))
+    r = np.fmod(theta, 2.0 * math.pi)  # exact; math.fmod is not available in numba
+    if r > math.pi:
+        r -= 2.0 * math.pi
+    elif r <= -math.pi:
+        r += 2.0 * math.pi
+    return r
 
 
 @inline_kernel
