@@ -130,3 +130,26 @@ def test_summarize_when_every_run_diverged():
               "wrong_direction_rate"):  # fmt: skip
         assert math.isnan(s[k]), k
     assert s["wrong_direction"] == 0
+
+
+def test_paired_difference_matches_a_paired_t_test():
+    from pmsm.metrics import paired_difference
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(1.0, 1.0, 200)
+    b = a - 0.2 + rng.normal(0.0, 0.1, 200)
+    d = paired_difference(a, b)
+    ref = stats.ttest_rel(a, b).confidence_interval(0.95)
+    assert d["mean"] == pytest.approx(np.mean(a - b), rel=1e-12)
+    assert (d["ci_low"], d["ci_high"]) == pytest.approx((ref.low, ref.high), rel=1e-10)
+
+
+def test_mcnemar_exact_counts_discordant_pairs():
+    from pmsm.metrics import mcnemar_exact
+
+    a = np.array([1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1], bool)
+    b = np.array([0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1], bool)
+    r = mcnemar_exact(a, b)
+    assert (r["only_a"], r["only_b"]) == (8, 0)
+    assert r["p_value"] == pytest.approx(2 * 0.5**8, rel=1e-12)
+    assert mcnemar_exact(b, b)["p_value"] == 1.0

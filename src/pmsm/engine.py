@@ -252,3 +252,27 @@ def offline_kernel(estimator: Estimator):
             Ph_out[k] = Ph
 
     return run
+
+
+@cache
+def replay_kernel(controller: Controller):
+    """Compile a loop that evaluates ``controller`` on recorded beliefs ``xh`` (N, 4), ``Ph`` (N, 4, 4).
+
+    The controller's own state evolves as in the closed loop; the true state it is given is NaN (oracles
+    cannot be replayed). Writes ``u`` (N, 2) before the voltage limit. Used to compare the decisions of
+    two controllers on the same beliefs (docs/hyperstate.md).
+    """
+    ctrl_init = controller.init
+    ctrl_step = controller.step
+
+    @kernel(cache=False)
+    def run(cp, cw, xh, Ph, omega_bar, u_out):
+        ctrl_init(cp, cw)
+        x = np.full(4, np.nan)
+        u = np.zeros(2)
+        for k in range(xh.shape[0]):
+            ctrl_step(cp, cw, xh[k], Ph[k], x, omega_bar, u)
+            u_out[k, 0] = u[0]
+            u_out[k, 1] = u[1]
+
+    return run

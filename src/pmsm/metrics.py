@@ -92,3 +92,30 @@ def summarize(per_run: dict[str, np.ndarray], q: float) -> dict[str, object]:
         "nees_mean": _finite_mean("nees_mean"),
         "nis_mean": _finite_mean("nis_mean"),
     }
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> dict[str, float]:
+    """Mean of ``a - b`` over paired runs (common random numbers), its standard error and t interval."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    d = d[np.isfinite(d)]
+    mean, sem = mean_sem(d)
+    if d.size < 2:
+        return {"mean": mean, "sem": sem, "ci_low": math.nan, "ci_high": math.nan, "n": int(d.size)}
+    t = float(stats.t.ppf(0.5 + confidence / 2.0, d.size - 1))
+    return {"mean": mean, "sem": sem, "ci_low": mean - t * sem, "ci_high": mean + t * sem, "n": int(d.size)}
+
+
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """Exact McNemar test of two paired binary outcomes (e.g. wrong direction under two controllers).
+
+    Only the discordant pairs inform the difference: ``n_ab`` runs where only ``a`` is true, ``n_ba`` where
+    only ``b`` is; under the null both are equally likely, so ``n_ab ~ Binomial(n_ab + n_ba, 1/2)``.
+    Returns the counts and the two-sided p-value.
+    """
+    a = np.asarray(a, dtype=bool)
+    b = np.asarray(b, dtype=bool)
+    n_ab = int(np.sum(a & ~b))
+    n_ba = int(np.sum(~a & b))
+    n = n_ab + n_ba
+    p = 1.0 if n == 0 else float(stats.binomtest(n_ab, n, 0.5).pvalue)
+    return {"only_a": n_ab, "only_b": n_ba, "p_value": p}
