@@ -26,8 +26,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--root", type=Path, default=Path("."))
     args = ap.parse_args()
-    results = [run_study(sc, controller=c, estimator="ekf", runs=args.runs, seed=args.seed)
-               for sc in SCENARIOS for c in ("pi", "oracle")]
+    results = [
+        run_study(sc, controller=c, estimator="ekf", runs=args.runs, seed=args.seed)
+        for sc in SCENARIOS
+        for c in ("pi", "oracle")
+    ]
     records = [r.record() for r in results]
     (args.root / "docs/results").mkdir(parents=True, exist_ok=True)
     (args.root / "docs/figures").mkdir(parents=True, exist_ok=True)
@@ -37,8 +40,11 @@ def main() -> None:
     wrong = np.flatnonzero(worst.per_run["wrong_direction"] == 1)
     run = int(wrong[0]) if wrong.size else int(np.argmax(worst.per_run["loss"]))
     tr = simulate("seed-ptheta-10", controller="pi", estimator="ekf", seed=args.seed, run=run)
-    plot_trajectory(tr, args.root / "docs/figures/wrong_direction_run.png",
-                    title=f"seed-ptheta-10, PI + EKF, seed {args.seed}, run {run}: the mirror lock")
+    plot_trajectory(
+        tr,
+        args.root / "docs/figures/wrong_direction_run.png",
+        title=f"seed-ptheta-10, PI + EKF, seed {args.seed}, run {run}: the mirror lock",
+    )
     replace_block(args.root / "README.md", "baseline", results_table(records))
     print(results_table(records))
 

@@ -1,4 +1,4 @@
-"""Finite-horizon discrete LQ: the Riccati recursion of section 2.1, compiled, with model uncertainty.
+"""Finite-horizon discrete LQ: the Riccati recursion of section 2.1, compiled for small fixed sizes.
 
 Problem. For ``z_{k+1} = A z_k + B u_k`` minimise ``sum_{k=1..h} z_k' Xi z_k + sum_{k=0..h-1} u_k' Upsilon u_k``.
 Dynamic programming from the end (``S_h = Xi``) gives, for ``k = h-1, ..., 0``::
@@ -13,16 +13,6 @@ singular and some modes are uncontrollable (the constant mode of an affine model
 where the subtraction form can lose definiteness. ``G_k >= Upsilon > 0``, so every stage is well posed
 for any finite ``h``; no regularisation is needed.
 
-Model uncertainty (cautious control, section 2.3). If ``A`` is random with mean ``Abar`` and ``B`` is known,
-the expected cost-to-go ``E[z' A' S A z] = z' (Abar' S Abar + E[D' S D]) z`` with ``D = A - Abar``. When ``D``
-is non-zero only in the rows ``rows`` (``r`` of them), ``E[D' S D] = sum_{a,b} S[rows_a, rows_b] C[a, b]``
-with the moment tensor ``C[a, b] = E[D[rows_a, :]' D[rows_b, :]]`` (``r x r`` blocks of ``n x n``), which is
-computed once and reused at every stage. Since ``B`` is known, ``E[B' S A] = B' S Abar`` and
-``S_k = E[(A + B L_k)' S_{k+1} (A + B L_k)] + L_k' Upsilon L_k + Xi``
-``= F' S_{k+1} F + sum_{a,b} S_{k+1}[rows_a, rows_b] C[a, b] + L_k' Upsilon L_k + Xi`` (``F = Abar + B L_k``):
-the uncertain directions are penalised at every stage (the multiple-model / white parameter noise
-approximation of cautious control). With ``r = 0`` this is the ordinary recursion.
-
 Outputs of the kernel (:func:`riccati_kernel`): the first-step gain ``L_0``, the *predicted-state gain*
 ``K = -G_0^{-1} B' S_1`` (so ``u_0 = K E[A z_0]``, which for a known ``A`` is ``L_0 z_0``), ``S_1`` and ``S_0``.
 The kernel is compiled per ``(n, m)`` with the sizes as compile-time constants, so the small loops unroll.
@@ -34,17 +24,18 @@ from collections.abc import Callable
 from functools import cache
 
 import numpy as np
-from numba import njit
+
+from pmsm.jit import kernel
 
 __all__ = ["dlq_gain", "riccati_kernel", "riccati_work_size"]
 
 
 def riccati_work_size(n: int, m: int) -> int:
     """Length of the scratch array the kernel of :func:`riccati_kernel` needs for ``n`` states and ``m`` inputs."""
-    return 2 * n * m + 3 * m * m + 2 * n * n
+    return 3 * n * m + 3 * m * m + 2 * n * n
 
 
-@njit(cache=True)
+@kernel
 def _spd_inverse(G: np.ndarray, Ginv: np.ndarray, Lc: np.ndarray) -> None:
     """``Ginv = G^{-1}`` for a small symmetric positive definite ``G`` (Cholesky); ``Lc`` is scratch."""
     m = G.shape[0]
@@ -88,16 +79,14 @@ def _spd_inverse(G: np.ndarray, Ginv: np.ndarray, Lc: np.ndarray) -> None:
 def riccati_kernel(n: int, m: int) -> Callable[..., None]:
     """The recursion compiled for ``n`` states and ``m`` inputs (compile-time sizes, about 3x faster).
 
-    Signature ``(A, B, Xi, Upsilon, h, rows, C, L, K, S_next, S, work)``: run ``h >= 1`` stages from
-    ``S_h = Xi``, allocation-free. ``A`` (n, n) is the (mean) model, ``B`` (n, m), ``Xi`` (n, n) PSD,
-    ``Upsilon`` (m, m) PD; ``rows`` (r,) int64 and ``C`` (r, r, n, n) describe the model uncertainty (module
-    docstring; ``r = 0`` for none). Writes ``L`` (m, n) = ``L_0``, ``K`` (m, n) = ``-G_0^{-1} B' S_1``,
+    Signature ``(A, B, Xi, Upsilon, h, L, K, S_next, S, work)``: run ``h >= 1`` stages from ``S_h = Xi``,
+    allocation-free. ``A`` (n, n), ``B`` (n, m), ``Xi`` (n, n) PSD, ``Upsilon`` (m, m) PD.
+    Writes ``L`` (m, n) = ``L_0``, ``K`` (m, n) = ``-G_0^{-1} B' S_1``,
     ``S_next`` = ``S_1`` and ``S`` = ``S_0``; ``work`` has :func:`riccati_work_size` ``(n, m)`` entries.
     """
 
-    @njit(cache=True)
-    def riccati(A, B, Xi, Upsilon, h, rows, C, L, K, S_next, S, work):
-        r = rows.shape[0]
+    @kernel
+    def riccati(A, B, Xi, Upsilon, h, L, K, S_next, S, work):
         o = 0
         SB = work[o : o + n * m].reshape(n, m)
         o += n * m
@@ -109,6 +98,8 @@ def riccati_kernel(n: int, m: int) -> Callable[..., None]:
         o += m * m
         Lc = work[o : o + m * m].reshape(m, m)
         o += m * m
+        UL = work[o : o + m * n].reshape(m, n)
+        o += m * n
         F = work[o : o + n * n].reshape(n, n)
         o += n * n
         SF = work[o : o + n * n].reshape(n, n)
@@ -119,27 +110,35 @@ def riccati_kernel(n: int, m: int) -> Callable[..., None]:
             for i in range(n):
                 for j in range(n):
                     S_next[i, j] = S[i, j]
-            # SB = S_next B, G = B' SB + Upsilon, M = SB' A = B' S_next A
+            # SB = S_next B, G = B' SB + Upsilon, M = SB' A = B' S_next A (zeros of B and A skipped)
             for i in range(n):
                 for j in range(m):
-                    s = 0.0
-                    for k in range(n):
-                        s += S_next[i, k] * B[k, j]
-                    SB[i, j] = s
+                    SB[i, j] = 0.0
+            for k in range(n):
+                for j in range(m):
+                    b = B[k, j]
+                    if b != 0.0:
+                        for i in range(n):
+                            SB[i, j] += S_next[i, k] * b
             for i in range(m):
                 for j in range(m):
                     s = Upsilon[i, j]
                     for k in range(n):
-                        s += B[k, i] * SB[k, j]
+                        b = B[k, i]
+                        if b != 0.0:
+                            s += b * SB[k, j]
                     G[i, j] = s
             for i in range(m):
                 for j in range(n):
-                    s = 0.0
-                    for k in range(n):
-                        s += SB[k, i] * A[k, j]
-                    M[i, j] = s
+                    M[i, j] = 0.0
+            for k in range(n):
+                for j in range(n):
+                    a = A[k, j]
+                    if a != 0.0:
+                        for i in range(m):
+                            M[i, j] += SB[k, i] * a
             _spd_inverse(G, Ginv, Lc)
-            # L = -G^-1 M, K = -G^-1 SB'
+            # L = -G^-1 M, K = -G^-1 SB', UL = Upsilon L
             for i in range(m):
                 for j in range(n):
                     s = 0.0
@@ -149,34 +148,41 @@ def riccati_kernel(n: int, m: int) -> Callable[..., None]:
                         sk += Ginv[i, k] * SB[j, k]
                     L[i, j] = -s
                     K[i, j] = -sk
-            # F = A + B L, S = F' S_next F + L' Upsilon L + Xi + sum_ab S_next[ra, rb] C[a, b]
+            for i in range(m):
+                for j in range(n):
+                    s = 0.0
+                    for k in range(m):
+                        s += Upsilon[i, k] * L[k, j]
+                    UL[i, j] = s
+            # F = A + B L; S = F' S_next F + L' Upsilon L + Xi (F keeps most zeros of A: skipped)
             for i in range(n):
                 for j in range(n):
                     s = A[i, j]
                     for k in range(m):
                         s += B[i, k] * L[k, j]
                     F[i, j] = s
-            for i in range(n):
+                    SF[i, j] = 0.0
+            for k in range(n):
                 for j in range(n):
-                    s = 0.0
-                    for k in range(n):
-                        s += S_next[i, k] * F[k, j]
-                    SF[i, j] = s
+                    f = F[k, j]
+                    if f != 0.0:
+                        for i in range(n):
+                            SF[i, j] += S_next[i, k] * f
             for i in range(n):
                 for j in range(i, n):
                     s = Xi[i, j]
-                    for k in range(n):
-                        s += F[k, i] * SF[k, j]
                     for k in range(m):
-                        t = 0.0
-                        for q in range(m):
-                            t += Upsilon[k, q] * L[q, j]
-                        s += L[k, i] * t
-                    for a in range(r):
-                        for b in range(r):
-                            s += S_next[rows[a], rows[b]] * C[a, b, i, j]
+                        s += L[k, i] * UL[k, j]
                     S[i, j] = s
-                    S[j, i] = s
+            for k in range(n):
+                for i in range(n):
+                    f = F[k, i]
+                    if f != 0.0:
+                        for j in range(i, n):
+                            S[i, j] += f * SF[k, j]
+            for i in range(n):
+                for j in range(i + 1, n):
+                    S[j, i] = S[i, j]
 
     return riccati
 
@@ -205,8 +211,5 @@ def dlq_gain(
     K = np.empty((m, n))
     S1 = np.empty((n, n))
     S = np.empty((n, n))
-    riccati_kernel(n, m)(
-        A, B, Xi, Upsilon, int(h), np.zeros(0, dtype=np.int64), np.zeros((0, 0, n, n)), L, K, S1, S,
-        np.empty(riccati_work_size(n, m)),
-    )  # fmt: skip
+    riccati_kernel(n, m)(A, B, Xi, Upsilon, int(h), L, K, S1, S, np.empty(riccati_work_size(n, m)))
     return L, S

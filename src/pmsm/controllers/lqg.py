@@ -37,6 +37,11 @@ Note that ``h = 1`` gives ``u = 0`` (the input reaches ``omega`` after two steps
 First step. The kernel returns ``K = -(B' S_1 B + Upsilon)^{-1} B' S_1``; ``u_dq = K E[z~_{t+1} | u = 0]``, which
 for certainty equivalence is ``K A~ z~_t = L z~_t`` (section 2.1). The cautious controller uses the same
 call with its own expectation (:mod:`pmsm.controllers.cautious`).
+
+Known weakness. The d current has no weight and, in the CE model, no effect on the speed, so ``u_d = 0`` and
+``i_d`` wanders with the current noise (std about 0.25 A); with an angle error that is a torque error, and the
+speed estimate suffers: about 35 % more speed loss than PI in the easy scenario. The cautious and the dual
+controllers remove it (docs/controllers.md).
 """
 
 from __future__ import annotations
@@ -45,19 +50,19 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from pmsm.controllers.lq import riccati_kernel, riccati_work_size
 from pmsm.inverter import saturate
+from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Controller
 
-__all__ = ["LQG", "LQParams", "check_h", "check_lam", "check_v", "lq_params"]
+__all__ = ["LQG", "LQ_WORK", "LQParams", "ce_action", "check_h", "check_lam", "check_v", "lq_params"]
 
 N_Z = 5  # augmented state [i_d, i_q, omega - omega_bar, theta - theta_hat, 1]
 N_U = 2
-DEFAULT_V = 1e-4
-DEFAULT_H = 20
+DEFAULT_V = 1e-4  # tuned on seeds >= 1000 (docs/controllers.md): the loss is flat in v and h for CE-LQG
+DEFAULT_H = 10
 
 
 class LQParams(NamedTuple):
@@ -67,9 +72,6 @@ class LQParams(NamedTuple):
     B: np.ndarray  # (5, 2) input matrix of the augmented d-q model
     Xi: np.ndarray  # (5, 5): 1 on the omega entry
     Upsilon: np.ndarray  # (2, 2)
-    rows: np.ndarray  # (3,) int64: the rows of A~ that depend on the angle hypothesis
-    no_rows: np.ndarray  # (0,) int64: certainty equivalence
-    no_moments: np.ndarray  # (0, 0, 5, 5)
 
 
 def _number(x: object) -> bool:
@@ -103,10 +105,7 @@ def lq_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> 
     B[0, 0] = B[1, 1] = co.c
     Xi = np.zeros((N_Z, N_Z))
     Xi[2, 2] = 1.0
-    return LQParams(
-        co, v, h, B, Xi, v * np.eye(N_U), np.array([0, 1, 2], dtype=np.int64), np.zeros(0, dtype=np.int64),
-        np.zeros((0, 0, N_Z, N_Z)),
-    )  # fmt: skip
+    return LQParams(co, v, h, B, Xi, v * np.eye(N_U))
 
 
 def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> LQParams:
@@ -115,7 +114,7 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -
 
 _riccati = riccati_kernel(N_Z, N_U)
 
-# work-array layout shared by the LQ-family controllers: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | Riccati
+# work-array layout: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | Riccati scratch (G_0 at RW_G)
 _A = slice(0, 25)
 _Z0 = slice(25, 30)
 _Z1 = slice(30, 35)
@@ -124,15 +123,17 @@ _K = slice(45, 55)
 _S1 = slice(55, 80)
 _S0 = slice(80, 105)
 _RW = slice(105, 105 + riccati_work_size(N_Z, N_U))
+RW_G = _RW.start + 2 * N_Z * N_U  # where the kernel leaves G_0 = B' S_1 B + Upsilon (2x2)
 LQ_WORK = _RW.stop
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def hypothesis_model(co: Coeffs, cd: float, sd: float, omega: float, i_d_h: float, omega_bar: float, A) -> None:
-    """``A~`` of the hypothesis "true angle = theta_hat + delta" (``cd, sd = cos, sin delta``) in the frame of
-    ``theta_hat``: the model (3) linearised at that hypothesis' state (speed ``omega``, d current ``i_d_h`` in its
-    own frame), with ``x_bar = [0, 0, omega_bar, theta_hat + delta]``. ``delta = 0`` is the certainty-equivalent
-    model of the module docstring; the hypothesis rotates the back-EMF column and the torque row by ``delta``.
+    """Write the 5x5 ``A~`` of the hypothesis "true angle = theta_hat + delta" (``cd, sd = cos, sin delta``) in
+    the frame of ``theta_hat`` into ``A`` (any 5x5 view): model (3) linearised at that hypothesis' state (speed
+    ``omega``, d current ``i_d_h`` in its own frame), ``x_bar = [0, 0, omega_bar, theta_hat + delta]``.
+    ``delta = 0`` is the certainty-equivalent model of the module docstring; a hypothesis rotates the back-EMF
+    column, its affine term and the torque row by ``delta``.
     """
     b = co.b
     e = co.e
@@ -161,9 +162,27 @@ def hypothesis_model(co: Coeffs, cd: float, sd: float, omega: float, i_d_h: floa
     A[4, 4] = 1.0
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
+def frame(xh) -> tuple[float, float, float, float]:
+    """``cos, sin theta_hat`` and the estimated currents ``i_d, i_q`` in the frame of ``theta_hat``."""
+    c = math.cos(xh[3])
+    s = math.sin(xh[3])
+    return c, s, c * xh[0] + s * xh[1], -s * xh[0] + c * xh[1]
+
+
+@inline_kernel
+def free_state(i_d: float, i_q: float, omega: float, omega_bar: float, z0) -> None:
+    """``z~ = [i_d, i_q, omega - omega_bar, 0, 1]`` of a hypothesis (angle measured from its own estimate)."""
+    z0[0] = i_d
+    z0[1] = i_q
+    z0[2] = omega - omega_bar
+    z0[3] = 0.0
+    z0[4] = 1.0
+
+
+@inline_kernel
 def matvec_add(A, z, w: float, out) -> None:
-    """``out += w A z`` for the 5x5 model and a 5-vector."""
+    """``out[:5] += w A[:5, :5] z[:5]``."""
     for i in range(N_Z):
         s = 0.0
         for j in range(N_Z):
@@ -171,50 +190,18 @@ def matvec_add(A, z, w: float, out) -> None:
         out[i] += w * s
 
 
-@njit(cache=True)
-def ce_setup(p: LQParams, ws, xh, omega_bar: float) -> tuple[float, float]:
-    """Certainty-equivalent model and free prediction into ``ws``; returns ``cos, sin theta_hat``."""
-    c = math.cos(xh[3])
-    s = math.sin(xh[3])
-    i_d = c * xh[0] + s * xh[1]
-    i_q = -s * xh[0] + c * xh[1]
-    A = ws[_A].reshape(N_Z, N_Z)
-    z0 = ws[_Z0]
-    z1 = ws[_Z1]
-    hypothesis_model(p.co, 1.0, 0.0, xh[2], i_d, omega_bar, A)
-    z0[0] = i_d
-    z0[1] = i_q
-    z0[2] = xh[2] - omega_bar
-    z0[3] = 0.0
-    z0[4] = 1.0
-    z1[:] = 0.0
-    matvec_add(A, z0, 1.0, z1)
-    return c, s
-
-
-@njit(cache=True)
-def lq_solve(p: LQParams, ws, rows, C) -> None:
-    """Run the Riccati recursion on the model in ``ws`` (with the uncertainty ``rows``, ``C``)."""
-    _riccati(
-        ws[_A].reshape(N_Z, N_Z), p.B, p.Xi, p.Upsilon, p.h, rows, C, ws[_L].reshape(N_U, N_Z),
-        ws[_K].reshape(N_U, N_Z), ws[_S1].reshape(N_Z, N_Z), ws[_S0].reshape(N_Z, N_Z), ws[_RW],
-    )  # fmt: skip
-
-
-@njit(cache=True, inline="always")
-def lq_action_dq(ws) -> tuple[float, float]:
-    """``u_dq = K E[z~_{t+1} | u = 0]`` from the last :func:`lq_solve`."""
-    K = ws[_K].reshape(N_U, N_Z)
-    z1 = ws[_Z1]
+@inline_kernel
+def gain_action(K, z1) -> tuple[float, float]:
+    """``u_dq = K E[z~_{t+1} | u = 0]`` (``K`` is 2 x n, ``z1`` has n entries)."""
     ud = 0.0
     uq = 0.0
-    for j in range(N_Z):
+    for j in range(z1.shape[0]):
         ud += K[0, j] * z1[j]
         uq += K[1, j] * z1[j]
     return ud, uq
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def apply_dq(co: Coeffs, c: float, s: float, ud: float, uq: float, u) -> None:
     """``u = R(theta_hat) u_dq``, then the voltage limit."""
     u[0] = c * ud - s * uq
@@ -222,16 +209,37 @@ def apply_dq(co: Coeffs, c: float, s: float, ud: float, uq: float, u) -> None:
     saturate(co, u)
 
 
-@njit(cache=True)
+@kernel
+def ce_action(p: LQParams, ws, xh, omega_bar: float) -> tuple[float, float, float, float]:
+    """Certainty-equivalent LQ input in the frame of ``theta_hat``; returns ``u_d, u_q, cos, sin theta_hat``.
+
+    Leaves the model, ``K``, ``S_1`` and ``G_0`` in ``ws`` (the dual controller reuses ``G_0``).
+    """
+    c, s, i_d, i_q = frame(xh)
+    A = ws[_A].reshape(N_Z, N_Z)
+    z0 = ws[_Z0]
+    z1 = ws[_Z1]
+    hypothesis_model(p.co, 1.0, 0.0, xh[2], i_d, omega_bar, A)
+    free_state(i_d, i_q, xh[2], omega_bar, z0)
+    z1[:] = 0.0
+    matvec_add(A, z0, 1.0, z1)
+    K = ws[_K].reshape(N_U, N_Z)
+    _riccati(
+        A, p.B, p.Xi, p.Upsilon, p.h, ws[_L].reshape(N_U, N_Z), K, ws[_S1].reshape(N_Z, N_Z),
+        ws[_S0].reshape(N_Z, N_Z), ws[_RW],
+    )  # fmt: skip
+    ud, uq = gain_action(K, z1)
+    return ud, uq, c, s
+
+
+@kernel
 def lqg_init(p: LQParams, ws) -> None:
     ws[:] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def lqg_step(p: LQParams, ws, xh, Ph, x, omega_bar, u) -> None:
-    c, s = ce_setup(p, ws, xh, omega_bar)
-    lq_solve(p, ws, p.no_rows, p.no_moments)
-    ud, uq = lq_action_dq(ws)
+    ud, uq, c, s = ce_action(p, ws, xh, omega_bar)
     apply_dq(p.co, c, s, ud, uq, u)
 
 
