@@ -89,6 +89,16 @@ def _progress() -> Progress:
     )  # fmt: skip
 
 
+# Options shared by several commands (one definition each, so their help cannot drift apart)
+PlantOpt = Annotated[str, typer.Option("--plant", help="plant (simulated truth)")]
+HorizonOpt = Annotated[float, typer.Option("--horizon", help="horizon in seconds")]
+QOpt = Annotated[float, typer.Option("--q", help="input weight in the loss L = J_omega + q J_u")]
+VOpt = Annotated[float | None, typer.Option("--v", help="LQ input weight (Upsilon = v I)")]
+HOpt = Annotated[int | None, typer.Option("--h", help="LQ horizon in steps")]
+LamOpt = Annotated[float | None, typer.Option("--lambda", help="dual-term weight")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", help="drive configuration JSON (motor, noise, limit)")]
+
+
 @app.command("scenarios")
 def scenarios_cmd() -> None:
     """List the scenarios, estimators, controllers and plants, with one-line descriptions."""
@@ -149,16 +159,16 @@ def compare_cmd(
     scenario: Annotated[str, typer.Option(help="scenario name, comma-separated names, or 'all'")] = "all",
     controller: Annotated[str, typer.Option(help="controller name(s), comma-separated")] = "pi",
     estimator: Annotated[str, typer.Option(help="estimator name(s), comma-separated")] = "ekf",
-    plant: Annotated[str, typer.Option(help="plant (simulated truth)")] = "euler-ab",
+    plant: PlantOpt = "euler-ab",
     runs: Annotated[int, typer.Option(help="Monte Carlo runs per cell")] = 1000,
-    horizon: Annotated[float, typer.Option(help="horizon in seconds")] = 2.0,
+    horizon: HorizonOpt = 2.0,
     seed: Annotated[int, typer.Option(help="study seed; run i uses the noise of (seed, i)")] = 0,
-    q: Annotated[float, typer.Option(help="input weight in the loss L = J_omega + q J_u")] = 1e-4,
-    v: Annotated[float | None, typer.Option(help="LQ input weight (Upsilon = v I)")] = None,
-    h: Annotated[int | None, typer.Option(help="LQ horizon in steps")] = None,
-    lam: Annotated[float | None, typer.Option("--lambda", help="dual-term weight")] = None,
+    q: QOpt = 1e-4,
+    v: VOpt = None,
+    h: HOpt = None,
+    lam: LamOpt = None,
     threads: Annotated[int | None, typer.Option(help="worker threads (default: all cores)")] = None,
-    config: Annotated[Path | None, typer.Option(help="drive configuration JSON (motor, noise, limit)")] = None,
+    config: ConfigOpt = None,
     out: Annotated[Path | None, typer.Option(help="folder for per-run Parquet files and summary.json")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print only a JSON list of records on stdout")] = False,
 ) -> None:
@@ -211,15 +221,15 @@ def simulate_cmd(
     scenario: Annotated[str, typer.Option(help="scenario name")] = "seed-ptheta-1",
     controller: Annotated[str, typer.Option(help="controller name")] = "pi",
     estimator: Annotated[str, typer.Option(help="estimator name")] = "ekf",
-    plant: Annotated[str, typer.Option(help="plant (simulated truth)")] = "euler-ab",
+    plant: PlantOpt = "euler-ab",
     seed: Annotated[int, typer.Option(help="study seed")] = 0,
     run: Annotated[int, typer.Option(help="run index within the study (same noise as in compare)")] = 0,
-    horizon: Annotated[float, typer.Option(help="horizon in seconds")] = 2.0,
-    q: Annotated[float, typer.Option(help="input weight in the loss")] = 1e-4,
-    v: Annotated[float | None, typer.Option(help="LQ input weight (Upsilon = v I)")] = None,
-    h: Annotated[int | None, typer.Option(help="LQ horizon in steps")] = None,
-    lam: Annotated[float | None, typer.Option("--lambda", help="dual-term weight")] = None,
-    config: Annotated[Path | None, typer.Option(help="drive configuration JSON")] = None,
+    horizon: HorizonOpt = 2.0,
+    q: QOpt = 1e-4,
+    v: VOpt = None,
+    h: HOpt = None,
+    lam: LamOpt = None,
+    config: ConfigOpt = None,
     out: Annotated[Path, typer.Option(help="trajectory file (.csv or .parquet)")] = Path("run.csv"),
     plot: Annotated[Path | None, typer.Option(help="figure file (.png, .pdf, .svg)")] = None,
 ) -> None:
@@ -274,7 +284,7 @@ def estimate_cmd(
     ],
     estimator: Annotated[str, typer.Option(help="estimator name")] = "ekf",
     scenario: Annotated[str, typer.Option(help="scenario whose prior and noise model to use")] = "seed-ptheta-1",
-    config: Annotated[Path | None, typer.Option(help="drive configuration JSON")] = None,
+    config: ConfigOpt = None,
     out: Annotated[Path, typer.Option(help="output file (.csv or .parquet)")] = Path("estimates.csv"),
 ) -> None:
     """Run an estimator offline on recorded data (row k: y_k and the u_k applied from k to k+1)."""
@@ -318,7 +328,7 @@ def tune_cmd(
     h: Annotated[str | None, typer.Option(help="values of h, comma-separated")] = None,
     lam: Annotated[str | None, typer.Option("--lambda", help="values of lambda, comma-separated")] = None,
     runs: Annotated[int, typer.Option(help="runs per grid point and scenario")] = 500,
-    horizon: Annotated[float, typer.Option(help="horizon in seconds")] = 2.0,
+    horizon: HorizonOpt = 2.0,
     seed: Annotated[int, typer.Option(help="tuning seed (the study uses seed 0: keep them apart)")] = 1000,
     objective: Annotated[
         str,
