@@ -104,6 +104,12 @@ def test_compare_json_matches_the_api(capsys):
         (["compare", "--seed", "-3"], "seed must be an integer"),
         (["compare", "--threads", "0"], "--threads must be >= 1"),
         (["compare", "--v", "1"], "--v is not used by controller"),
+        (["compare", "--controller", "lqg", "--v", "-1", "--runs", "2"], "v (input weight"),
+        (["compare", "--controller", "lqg", "--h", "0", "--runs", "2"], "h (horizon in samples) must be"),
+        (["compare", "--controller", "dual", "--lambda", "-1", "--runs", "2"], "lam (dual weight)"),
+        (["tune", "--controller", "dual", "--seed", "0", "--v", "1e-4"], "--seed 0 is the study seed"),
+        (["tune", "--controller", "dual", "--v", "abc"], "--v takes comma-separated numbers"),
+        (["bench", "--controllers", "nope"], "unknown controller 'nope'"),
         (["compare", "--bogus"], "No such option"),
         (["nocommand"], "No such command"),
         (["simulate", "--out", "x.txt"], "use a .csv or .parquet"),
@@ -201,9 +207,10 @@ def test_estimate_reports_bad_rows(capsys, tmp_path):
 
 
 def test_bench_json(capsys):
-    code, out, _ = run(capsys, "bench", "--batch-runs", "4", "--steps", "200", "--json")
+    code, out, _ = run(capsys, "bench", "--batch-runs", "4", "--steps", "200", "--controllers", "lqg", "--json")
     assert code == 0
     rec = json.loads(out)
+    assert set(rec["controllers"]) == {"lqg"} and rec["controllers"]["lqg"] > 0
     assert {"single_steps_per_s", "batch_steps_per_s", "batch_runs", "batch_steps_per_run"} <= set(rec)
     assert rec["batch_runs"] == 4 and rec["batch_steps_per_run"] == 200 and rec["single_steps_per_s"] > 0
 
@@ -214,3 +221,40 @@ def test_console_script_entry_point_exit_code():
     )
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("error: unknown scenario") and "Traceback" not in proc.stderr
+
+
+def test_tune_ranks_every_grid_point_on_common_runs(capsys):
+    code, out, _ = run(
+        capsys,
+        "tune",
+        "--controller",
+        "dual",
+        "--scenario",
+        "seed-ptheta-1",
+        "--v",
+        "1e-4,1e-3",
+        "--lambda",
+        "0,100",
+        "--runs",
+        "4",
+        "--horizon",
+        "0.05",
+        "--json",
+    )
+    assert code == 0
+    recs = json.loads(out)
+    assert len(recs) == 4 and {(r["v"], r["lam"]) for r in recs} == {(1e-4, 0), (1e-4, 100), (1e-3, 0), (1e-3, 100)}
+    scores = [r["score"] for r in recs]
+    assert scores == sorted(scores)
+    from pmsm.simulation import run_study
+
+    best = recs[0]
+    res = run_study(
+        "seed-ptheta-1",
+        controller="dual",
+        runs=4,
+        horizon_s=0.05,
+        seed=1000,
+        controller_options={"v": best["v"], "lam": best["lam"]},
+    )
+    assert best["score"] == pytest.approx(res.summary["loss_mean"], rel=1e-12)

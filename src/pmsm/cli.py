@@ -387,7 +387,9 @@ def tune_cmd(
 def bench_cmd(
     batch_runs: Annotated[int, typer.Option(help="runs in the batch measurement")] = 2000,
     steps: Annotated[int, typer.Option(help="steps per run")] = 16000,
-    controllers: Annotated[str, typer.Option(help="controllers to time single-trajectory (comma-separated)")] = "",
+    controllers: Annotated[
+        str, typer.Option(help="controllers to time single-trajectory with the EKF (comma-separated, or '')")
+    ] = "pi,oracle,lqg,cautious,dual",
     as_json: Annotated[bool, typer.Option("--json", help="print only a JSON object on stdout")] = False,
 ) -> None:
     """Closed-loop steps per second (plant + EKF + PI): one trajectory on one thread, and a batch on all cores."""
