@@ -17,7 +17,7 @@ from pathlib import Path
 
 from pmsm.metrics import mcnemar_exact, paired_difference
 from pmsm.plotting import plot_loss_distributions
-from pmsm.report import replace_block, results_table
+from pmsm.report import paired_table, replace_block, results_table
 from pmsm.scenarios import SCENARIOS
 from pmsm.simulation import run_study
 
@@ -82,20 +82,6 @@ def main() -> None:
     if not args.no_readme:
         replace_block(args.root / "README.md", "study", table)
         replace_block(args.root / "README.md", "study-tests", paired)
-
-
-def paired_table(tests: list[dict]) -> str:
-    lines = [
-        "| scenario | controller vs PI | runs | wrong dir. only this / only PI | McNemar p | "
-        "loss difference (this - PI) [95% CI] |",
-        "|---|---|---|---|---|---|",
-    ]
-    for t in tests:
-        lines.append(
-            f"| {t['scenario']} | {t['controller']} | {t['runs']} | {t['wd_only_a']} / {t['wd_only_b']} | "
-            f"{t['wd_p_value']:.2g} | {t['dloss_mean']:.4g} [{t['dloss_ci_low']:.4g}, {t['dloss_ci_high']:.4g}] |"
-        )
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -47,3 +47,15 @@ def test_replace_block(tmp_path):
     assert p.read_text() == "a\n<!-- t:begin -->\nnew\nlines\n<!-- t:end -->\nb\n"
     with pytest.raises(ValueError, match="no block 'u'"):
         replace_block(p, "u", "x")
+
+
+def test_study_tables_are_rendered_from_the_stored_results():
+    from pmsm.report import paired_table
+
+    study = json.loads((ROOT / "docs/results/study.json").read_text())
+    text = README.read_text()
+    assert _block(text, "study") == results_table(study["records"])
+    assert _block(text, "study-tests") == paired_table(study["paired_vs_pi"])
+    runs = {(r["scenario"], r["controller"]): r["runs"] for r in study["records"]}
+    assert {c for _, c in runs} == {"pi", "lqg", "cautious", "dual", "oracle"}
+    assert all(n >= (10000 if sc == "seed-ptheta-10" else 2000) for (sc, _), n in runs.items())

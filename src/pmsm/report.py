@@ -11,7 +11,7 @@ import math
 import re
 from pathlib import Path
 
-__all__ = ["replace_block", "results_table"]
+__all__ = ["paired_table", "replace_block", "results_table"]
 
 
 def _g(x: float, digits: int = 4) -> str:
@@ -45,3 +45,18 @@ def replace_block(path: str | Path, name: str, body: str) -> None:
     if not pattern.search(text):
         raise ValueError(f"{p} has no block {name!r}; add <!-- {name}:begin --> and <!-- {name}:end --> lines")
     p.write_text(pattern.sub(lambda m: m.group(1) + "\n" + body + "\n" + m.group(2), text))
+
+
+def paired_table(tests: list[dict]) -> str:
+    """Paired comparisons against PI (records of examples/controller_study.py): McNemar and loss difference."""
+    lines = [
+        "| scenario | controller vs PI | runs | wrong dir. only this / only PI | McNemar p | "
+        "loss difference (this - PI) [95% CI] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for t in tests:
+        lines.append(
+            f"| {t['scenario']} | {t['controller']} | {t['runs']} | {t['wd_only_a']} / {t['wd_only_b']} | "
+            f"{t['wd_p_value']:.2g} | {t['dloss_mean']:.4g} [{t['dloss_ci_low']:.4g}, {t['dloss_ci_high']:.4g}] |"
+        )
+    return "\n".join(lines)
