@@ -20,3 +20,31 @@ def test_offline_filter_reproduces_the_closed_loop_beliefs(estimator):
     np.testing.assert_array_equal(Ph[:, 3, 3], d["var_theta"])
     np.testing.assert_array_equal(Ph[:, 2, 3], d["cov_omega_theta"])
     np.testing.assert_array_equal(nis[1:], d["nis"][1:])
+
+
+def test_salient_plant_with_equal_inductances_tracks_the_alpha_beta_plant():
+    from pmsm.simulation import run_study
+
+    kw = dict(controller="oracle", runs=4, horizon_s=0.25, seed=3)
+    ab = run_study("seed-ptheta-0.01", plant="euler-ab", **kw).per_run
+    dq = run_study("seed-ptheta-0.01", plant="salient-dq", **kw).per_run
+    # the two Euler discretisations differ at O(dt^2) per step; the closed loop keeps that small
+    np.testing.assert_allclose(dq["omega_tail_mean"], ab["omega_tail_mean"], atol=5e-3)
+    np.testing.assert_allclose(dq["speed_loss"], ab["speed_loss"], rtol=0.05)
+
+
+def test_load_torque_is_applied_and_rejected_by_the_speed_integrator():
+    from pmsm.params import DriveConfig
+
+    T_L = 0.5
+    cfg = DriveConfig(T_L=T_L)
+    tr = simulate("seed-ptheta-0.01", controller="oracle", seed=1, horizon_s=1.0, config=cfg)
+    d = tr.data
+    tail = slice(len(d["t"]) // 2, -1)
+    assert np.mean(d["omega"][tail]) == pytest.approx(1.0015, abs=0.01)
+    i_q = -np.sin(d["theta"]) * d["i_alpha"] + np.cos(d["theta"]) * d["i_beta"]
+    # steady state: electrical torque kp p Psi_pm i_q balances T_L
+    assert np.mean(i_q[tail]) == pytest.approx(T_L / (1.5 * 4.0 * 0.1989), rel=0.05)
+    free = simulate("seed-ptheta-0.01", controller="oracle", seed=1, horizon_s=1.0)
+    i_q0 = -np.sin(free.data["theta"]) * free.data["i_alpha"] + np.cos(free.data["theta"]) * free.data["i_beta"]
+    assert abs(np.mean(i_q0[tail])) < 0.05
