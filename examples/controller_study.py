@@ -24,6 +24,16 @@ from pmsm.simulation import run_study
 RUNS = {"seed-ptheta-0.01": 2000, "seed-ptheta-1": 2000, "seed-ptheta-10": 10000}
 
 
+def _save(root: Path, results: list, tests: list[dict], wall: float) -> list[dict]:
+    records = [r.record() for r in results]
+    for folder in ("docs/results", "docs/figures"):
+        (root / folder).mkdir(parents=True, exist_ok=True)
+    (root / "docs/results/study.json").write_text(
+        json.dumps({"records": records, "paired_vs_pi": tests, "wall_s": wall}, indent=1)
+    )
+    return records
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--controllers", default="pi,lqg,cautious,dual,oracle")
@@ -48,6 +58,7 @@ def main() -> None:
             )
             results.append(res)
             by_ctrl[c] = res
+            _save(args.root, results, tests, time.perf_counter() - t0)  # after every cell: nothing is lost
         if "pi" in by_ctrl:
             ref = by_ctrl["pi"].per_run
             for c, res in by_ctrl.items():
@@ -67,12 +78,7 @@ def main() -> None:
                     }
                 )
     wall = time.perf_counter() - t0
-    records = [r.record() for r in results]
-    for folder in ("docs/results", "docs/figures"):
-        (args.root / folder).mkdir(parents=True, exist_ok=True)
-    (args.root / "docs/results/study.json").write_text(
-        json.dumps({"records": records, "paired_vs_pi": tests, "wall_s": wall}, indent=1)
-    )
+    records = _save(args.root, results, tests, wall)
     plot_loss_distributions(results, args.root / "docs/figures/study_loss.png")
     table = results_table(records)
     paired = paired_table(tests)
