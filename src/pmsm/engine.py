@@ -47,7 +47,6 @@ METRICS = (
     "diverged",  # 1.0 if a non-finite value appeared
     "steps",  # steps completed
 )
-M = {name: k for k, name in enumerate(METRICS)}
 
 #: Columns of a recorded trajectory (row t: truth x_t, belief x(t|t), input u_t, NIS of the update at t,
 #: measured currents y_t).
