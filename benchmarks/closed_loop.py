@@ -3,7 +3,8 @@
     python benchmarks/closed_loop.py [--batch-runs 10000] [--update-readme]
 
 Prints the figures with the machine they came from; ``--update-readme`` writes them into README's
-``bench`` block. Controllers named with ``--controllers`` are timed single-trajectory too.
+``bench`` block. Controllers named with ``--controllers`` are timed single-trajectory too, with each
+estimator of ``--estimators``.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ def main() -> None:
     ap.add_argument("--batch-runs", type=int, default=10000)
     ap.add_argument("--steps", type=int, default=16000)
     ap.add_argument("--controllers", default="pi,oracle")
+    ap.add_argument("--estimators", default="ekf,gsf", help="estimators to time the controllers with")
     ap.add_argument("--update-readme", action="store_true")
     args = ap.parse_args()
     single = bench_single("pi", args.steps)
@@ -45,10 +47,13 @@ def main() -> None:
         f"| batch {args.batch_runs} runs x {args.steps} steps, {batch['threads']} threads | "
         f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.1f} s |",
     ]
-    for c in [c for c in args.controllers.split(",") if c]:
-        sps = bench_single(c, args.steps)
-        rows.append(f"| controller `{c}` + EKF, single trajectory | {sps / 1e6:.3f} M steps/s "
-                    f"({1e6 / sps:.2f} us per closed-loop step) |")
+    for e in args.estimators.split(","):
+        for c in [c for c in args.controllers.split(",") if c]:
+            sps = bench_single(c, args.steps, estimator=e)
+            rows.append(
+                f"| controller `{c}` + `{e}`, single trajectory | {sps / 1e6:.3f} M steps/s "
+                f"({1e6 / sps:.2f} us per closed-loop step) |"
+            )
     text = "\n".join(rows) + f"\n\nMachine: {machine()}."
     print(text)
     if args.update_readme:

@@ -110,6 +110,7 @@ def test_compare_json_matches_the_api(capsys):
         (["tune", "--controller", "dual", "--seed", "0", "--v", "1e-4"], "--seed 0 is the study seed"),
         (["tune", "--controller", "dual", "--v", "abc"], "--v takes comma-separated numbers"),
         (["bench", "--controllers", "nope"], "unknown controller 'nope'"),
+        (["bench", "--estimators", "ukf"], "unknown estimator 'ukf'"),
         (["compare", "--bogus"], "No such option"),
         (["nocommand"], "No such command"),
         (["simulate", "--out", "x.txt"], "use a .csv or .parquet"),
@@ -210,7 +211,8 @@ def test_bench_json(capsys):
     code, out, _ = run(capsys, "bench", "--batch-runs", "4", "--steps", "200", "--controllers", "lqg", "--json")
     assert code == 0
     rec = json.loads(out)
-    assert set(rec["controllers"]) == {"lqg"} and rec["controllers"]["lqg"] > 0
+    assert set(rec["controllers"]) == {"lqg"} and set(rec["controllers"]["lqg"]) == {"ekf", "gsf"}
+    assert all(sps > 0 for sps in rec["controllers"]["lqg"].values())
     assert {"single_steps_per_s", "batch_steps_per_s", "batch_runs", "batch_steps_per_run"} <= set(rec)
     assert rec["batch_runs"] == 4 and rec["batch_steps_per_run"] == 200 and rec["single_steps_per_s"] > 0
 

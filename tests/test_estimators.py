@@ -35,21 +35,30 @@ class PmsmEKF(ExtendedKalmanFilter):
 H = np.hstack([np.eye(2), np.zeros((2, 2))])
 
 
-def filterpy_run(y, u, scenario, config):
-    co = coeffs(config)
-    sc = get_scenario(scenario)
-    f = PmsmEKF(co)
-    f.x = sc.x0.reshape(4, 1).copy()
-    f.P = sc.P0.copy()
+def make_filterpy_ekf(x0, P0, config):
+    f = PmsmEKF(coeffs(config))
+    f.x = np.array(x0, dtype=float).reshape(4, 1)
+    f.P = np.array(P0, dtype=float)
     f.Q = config.noise.Q_array
     f.R = config.noise.R_array
+    return f
+
+
+def filterpy_bank_step(f, u, y):
+    """One predict/update of filterpy's EKF with pmsm's conventions."""
+    f.F = jacobian_A(f.co, f.x.ravel().copy())  # A at x(k-1|k-1), before the prediction
+    f.predict(u=u)
+    f.update(np.asarray(y, dtype=float).reshape(2, 1), HJacobian=lambda x: H, Hx=lambda x: x[:2])
+    f.x[3, 0] = wrap(f.x[3, 0])  # pmsm wraps theta to (-pi, pi] after each update
+
+
+def filterpy_run(y, u, scenario, config):
+    sc = get_scenario(scenario)
+    f = make_filterpy_ekf(sc.x0, sc.P0, config)
     n = y.shape[0]
     xs, Ps, nis = [f.x.ravel().copy()], [f.P.copy()], [math.nan]
     for k in range(1, n):
-        f.F = jacobian_A(co, f.x.ravel().copy())  # A at x(k-1|k-1), before the prediction
-        f.predict(u=u[k - 1])
-        f.update(y[k].reshape(2, 1), HJacobian=lambda x: H, Hx=lambda x: x[:2])
-        f.x[3, 0] = wrap(f.x[3, 0])  # pmsm wraps theta to (-pi, pi] after each update
+        filterpy_bank_step(f, u[k - 1], y[k])
         xs.append(f.x.ravel().copy())
         Ps.append(f.P.copy())
         nis.append((f.y.T @ f.SI @ f.y).item())

@@ -390,6 +390,9 @@ def bench_cmd(
     controllers: Annotated[
         str, typer.Option(help="controllers to time single-trajectory with the EKF (comma-separated, or '')")
     ] = "pi,oracle,lqg,cautious,dual",
+    estimators: Annotated[
+        str, typer.Option(help="estimators to time each of those controllers with (comma-separated)")
+    ] = "ekf,gsf",
     as_json: Annotated[bool, typer.Option("--json", help="print only a JSON object on stdout")] = False,
 ) -> None:
     """Closed-loop steps per second (plant + EKF + PI): one trajectory on one thread, and a batch on all cores."""
@@ -398,6 +401,7 @@ def bench_cmd(
     if batch_runs < 1 or steps < 4:
         _fail("--batch-runs must be >= 1 and --steps >= 4")
     ctrls = _names(controllers, CONTROLLERS, "controller") if controllers else []
+    ests = _names(estimators, ESTIMATORS, "estimator")
     single = bench_single("pi", steps)
     batch = bench_batch(batch_runs, steps)
     result = {
@@ -407,7 +411,7 @@ def bench_cmd(
         "batch_steps_per_run": steps,
         "batch_wall_s": batch["wall_s"],
         "threads": batch["threads"],
-        "controllers": {c: bench_single(c, steps) for c in ctrls},
+        "controllers": {c: {e: bench_single(c, steps, estimator=e) for e in ests} for c in ctrls},
     }
     if as_json:
         typer.echo(json.dumps(result, indent=1))
@@ -417,8 +421,9 @@ def bench_cmd(
         f"batch {batch_runs} runs x {steps} steps on {batch['threads']} threads: "
         f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.2f} s"
     )
-    for c, sps in result["controllers"].items():
-        typer.echo(f"  {c:<10} with EKF, single trajectory: {sps / 1e6:.3f} M steps/s = {1e6 / sps:.2f} us/step")
+    for c, by_est in result["controllers"].items():
+        for e, sps in by_est.items():
+            typer.echo(f"  {c:<10} with {e:<12} single trajectory: {sps / 1e6:.3f} M steps/s = {1e6 / sps:.2f} us/step")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,9 +1,10 @@
 """Estimators: each module provides one :class:`pmsm.plugins.Estimator`; ``ESTIMATORS`` maps CLI names."""
 
 from pmsm.estimators.ekf import EKF
+from pmsm.estimators.gsf import GSF
 from pmsm.estimators.reduced_ekf import REDUCED_EKF
 from pmsm.plugins import Estimator
 
-ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (EKF, REDUCED_EKF)}
+ESTIMATORS: dict[str, Estimator] = {e.name: e for e in (EKF, REDUCED_EKF, GSF)}
 
 __all__ = ["ESTIMATORS", "Estimator"]

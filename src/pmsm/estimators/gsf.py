@@ -1,0 +1,284 @@
+"""Gaussian-sum EKF: a bank of EKFs over angle hypotheses that keeps the ``theta + pi`` branch alive.
+
+Why. With the position unknown (``P_theta = 10``) one EKF linearises at one angle and its ``P_theta``
+collapses within tens of samples whether that angle is right or not; in about 1% of the runs it is off by
+about pi and the controller, trusting it, turns the rotor backwards into the mirror solution of NOTES.md.
+A Gaussian sum (Alspach and Sorenson, "Nonlinear Bayesian estimation using Gaussian sum
+approximations", IEEE TAC 1972) represents the multimodal belief by ``M`` components, each an EKF
+(:mod:`pmsm.estimators.ekf`, unchanged) with a weight updated by its own innovation likelihood::
+
+    w_k <- w_k N(r_k; 0, S_k),  normalised,   r_k = y - C x-_k,  S_k = C P-_k C' + R
+
+so that an angle hypothesis whose predicted back-EMF disagrees with the currents loses weight, while the
+mixture's covariance stays large as long as hypotheses of different angle keep weight.
+
+Prior split. ``N(x0, P0)`` is split along the angle into components ``theta_k = mu + Delta k`` on a grid
+(``M`` points covering the circle when ``6 sigma >= 2 pi``, else ``mu +- 3 sigma``), each of angle variance
+``sigma_c^2 = min((Delta / 2)^2, sigma^2 / 2)``, weighted by the wrapped normal density of
+``N(mu, sigma^2 - sigma_c^2)`` at ``theta_k``: a grid over that density convolved with the component's own
+spread reproduces ``N(mu, sigma^2)``. (A grid on ``mu +- 3 sigma`` is stretched so that its variance is
+``sigma^2 - sigma_c^2`` exactly: the mixture then has the prior's mean and covariance.) The other states
+take their conditional mean and covariance given the component angle (linear-Gaussian regression on ``P0[:, theta]``).
+
+Bookkeeping (fixed cost, nothing allocated per step):
+
+- *pruning*: a component whose weight falls below ``prune`` is dropped for good (its EKF no longer runs);
+- *merging*: every ``merge_every`` steps, two components whose angle and speed differ by less than
+  ``merge_gate`` in the Mahalanobis sense of their summed covariances are replaced by their moment-matched
+  sum (angle differences wrapped), so that the bank shrinks to one EKF once the angle is resolved.
+
+Published belief. The mean and covariance the controllers see are the moments of the mixture taken in the
+chart centred on the heaviest component ``theta_ref``: ``d_k = x_k - xh`` with the angle part
+``wrap(theta_k - theta_ref) - (theta_hat - theta_ref)``, ``xh = sum w_k x_k`` (in that chart),
+``Ph = sum w_k (P_k + d_k d_k')``. While two angle hypotheses a radian or more apart keep weight, ``Ph``'s
+angle variance is large, which is what a cautious controller needs to hold its torque. The returned NIS
+is the weighted mean of the components' NIS (for diagnostics).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from pmsm.estimators.ekf import EKFParams, ekf_predict, ekf_update
+from pmsm.estimators.ekf import make_params as ekf_make_params
+from pmsm.jit import kernel
+from pmsm.linalg import inv2
+from pmsm.params import DriveConfig
+from pmsm.plugins import Estimator
+from pmsm.transforms import wrap_angle
+
+__all__ = ["GSF", "GSFParams", "gaussian_sum_ekf", "split_prior"]
+
+N_COMPONENTS = 9  # odd: the grid holds the prior mean and no point sits pi away from it
+PRUNE = 1e-6
+MERGE_GATE = 0.05
+MERGE_EVERY = 8
+
+
+class GSFParams(NamedTuple):
+    ekf: EKFParams
+    M: int  # number of components at the start
+    prune: float  # weight below which a component is dropped
+    merge_gate: float  # Mahalanobis distance^2 (angle and speed) below which two components are merged
+    merge_every: int  # steps between merge passes
+
+
+@kernel
+def split_prior(x0, P0, M: int, X, P, w) -> None:
+    """Split ``N(x0, P0)`` along the angle into ``M`` components (module docstring): means ``X`` (M, 4),
+    covariances ``P`` (M, 4, 4), normalised weights ``w`` (M,)."""
+    var = P0[3, 3]
+    sigma = math.sqrt(var)
+    if M == 1 or var <= 0.0:
+        for k in range(M):
+            w[k] = 1.0 if k == 0 else 0.0
+            for i in range(4):
+                X[k, i] = x0[i]
+                for j in range(4):
+                    P[k, i, j] = P0[i, j]
+        X[0, 3] = wrap_angle(x0[3])
+        return
+    span = min(2.0 * math.pi, 6.0 * sigma)
+    full_circle = span >= 2.0 * math.pi
+    delta = span / M
+    var_c = min(0.25 * delta * delta, 0.5 * var)
+    var_g = var - var_c  # variance carried by the grid
+    shrink = var_g / var  # share of the angle covariance explained by the component means
+    offs = np.empty(M)
+    total = 0.0
+    for k in range(M):
+        offs[k] = delta * (k - 0.5 * (M - 1))  # symmetric about mu
+        dens = 0.0  # wrapped normal density of N(0, var_g) at the offset
+        for n in range(-3, 4):
+            z = offs[k] + 2.0 * math.pi * n
+            dens += math.exp(-0.5 * z * z / var_g)
+        w[k] = dens
+        total += dens
+    second = 0.0
+    for k in range(M):
+        w[k] /= total
+        second += w[k] * offs[k] * offs[k]
+    if not full_circle:  # stretch the symmetric grid so that its variance is var_g exactly
+        stretch = math.sqrt(var_g / second)
+        for k in range(M):
+            offs[k] *= stretch
+    for k in range(M):
+        off = offs[k]
+        for i in range(4):
+            X[k, i] = x0[i] + P0[i, 3] / var * off
+            for j in range(4):
+                P[k, i, j] = P0[i, j] - P0[i, 3] * P0[3, j] / var * shrink
+        X[k, 3] = wrap_angle(x0[3] + off)
+
+
+def make_params(
+    config: DriveConfig,
+    M: int = N_COMPONENTS,
+    prune: float = PRUNE,
+    merge_gate: float = MERGE_GATE,
+    merge_every: int = MERGE_EVERY,
+) -> GSFParams:
+    if M < 1:
+        raise ValueError(f"the Gaussian sum needs at least 1 component, got M = {M}")
+    if not 0.0 <= prune < 1.0 / M:
+        raise ValueError(f"prune must lie in [0, 1/M) = [0, {1.0 / M:g}), got {prune}")
+    if merge_gate < 0.0 or merge_every < 1:
+        raise ValueError("merge_gate must be >= 0 and merge_every >= 1")
+    return GSFParams(ekf_make_params(config), int(M), float(prune), float(merge_gate), int(merge_every))
+
+
+@kernel
+def _publish(X, P, w, alive, xh, Ph, d) -> None:
+    """Mixture moments in the chart of the heaviest component (module docstring)."""
+    M = w.shape[0]
+    ref = 0
+    for k in range(M):
+        if alive[k] and w[k] > w[ref]:
+            ref = k
+    t_ref = X[ref, 3]
+    for i in range(4):
+        xh[i] = 0.0
+    for k in range(M):
+        if alive[k]:
+            for i in range(3):
+                xh[i] += w[k] * X[k, i]
+            xh[3] += w[k] * wrap_angle(X[k, 3] - t_ref)
+    shift = xh[3]
+    xh[3] = wrap_angle(t_ref + shift)
+    for i in range(4):
+        for j in range(4):
+            Ph[i, j] = 0.0
+    for k in range(M):
+        if alive[k]:
+            for i in range(3):
+                d[i] = X[k, i] - xh[i]
+            d[3] = wrap_angle(X[k, 3] - t_ref) - shift
+            for i in range(4):
+                for j in range(4):
+                    Ph[i, j] += w[k] * (P[k, i, j] + d[i] * d[j])
+
+
+@kernel
+def _merge(X, P, w, alive, gate: float, di) -> None:
+    """Merge pairs of live components closer than ``gate`` in angle and speed (moment matching)."""
+    M = w.shape[0]
+    for i in range(M):
+        if not alive[i]:
+            continue
+        for j in range(i + 1, M):
+            if not alive[j]:
+                continue
+            dth = wrap_angle(X[j, 3] - X[i, 3])
+            dom = X[j, 2] - X[i, 2]
+            if dth * dth > gate * (P[i, 3, 3] + P[j, 3, 3]) or dom * dom > gate * (P[i, 2, 2] + P[j, 2, 2]):
+                continue
+            wi, wj = w[i], w[j]
+            ws = wi + wj
+            a, b = wi / ws, wj / ws
+            for r in range(3):
+                di[r] = X[j, r] - X[i, r]
+            di[3] = dth
+            # merged mean = X_i + b * delta; covariance = a P_i + b P_j + a b delta delta'
+            for r in range(4):
+                for c in range(4):
+                    P[i, r, c] = a * P[i, r, c] + b * P[j, r, c] + a * b * di[r] * di[c]
+            for r in range(3):
+                X[i, r] += b * di[r]
+            X[i, 3] = wrap_angle(X[i, 3] + b * dth)
+            w[i] = ws
+            w[j] = 0.0
+            alive[j] = False
+
+
+@kernel
+def gsf_init(p: GSFParams, x0, P0, y0, xh, Ph):
+    """Split the prior; returns the bank (X, P, w, alive, EKF scratch, step counter)."""
+    M = p.M
+    X = np.empty((M, 4))
+    P = np.empty((M, 4, 4))
+    w = np.empty(M)
+    split_prior(x0, P0, M, X, P, w)
+    alive = np.empty(M, dtype=np.bool_)
+    for k in range(M):
+        alive[k] = w[k] > p.prune
+    total = 0.0
+    for k in range(M):
+        if not alive[k]:
+            w[k] = 0.0
+        total += w[k]
+    for k in range(M):
+        w[k] /= total
+    d = np.empty(4)
+    _publish(X, P, w, alive, xh, Ph, d)
+    scratch = (np.empty(4), np.empty((4, 4)), np.empty((4, 2)))
+    work = (np.empty(M), d, np.zeros(1))  # log-likelihoods, a 4-vector, the step counter
+    return (X, P, w, alive, scratch, work)
+
+
+@kernel
+def gsf_step(p: GSFParams, xh, Ph, ws, u, y) -> float:
+    X, P, w, alive, scratch, work = ws
+    loglik, d, count = work
+    M = w.shape[0]
+    R = p.ekf.R
+    lmax = -np.inf
+    nis_mean = 0.0
+    for k in range(M):
+        if not alive[k]:
+            loglik[k] = -np.inf
+            continue
+        xk = X[k]
+        Pk = P[k]
+        ekf_predict(p.ekf, xk, Pk, scratch, u)
+        _, _, _, _, det = inv2(Pk[0, 0] + R[0, 0], Pk[0, 1] + R[0, 1], Pk[1, 0] + R[1, 0], Pk[1, 1] + R[1, 1])
+        nis = ekf_update(p.ekf, xk, Pk, scratch, y)
+        nis_mean += w[k] * nis
+        loglik[k] = math.log(w[k]) - 0.5 * (nis + math.log(det))
+        if loglik[k] > lmax:
+            lmax = loglik[k]
+    total = 0.0
+    for k in range(M):
+        if alive[k]:
+            w[k] = math.exp(loglik[k] - lmax)
+            total += w[k]
+    for k in range(M):
+        if alive[k]:
+            w[k] /= total
+            if w[k] < p.prune:
+                alive[k] = False
+                w[k] = 0.0
+    count[0] += 1.0
+    if int(count[0]) % p.merge_every == 0:
+        _merge(X, P, w, alive, p.merge_gate, d)
+    total = 0.0
+    for k in range(M):
+        total += w[k]
+    for k in range(M):
+        w[k] /= total
+    _publish(X, P, w, alive, xh, Ph, d)
+    return nis_mean
+
+
+def gaussian_sum_ekf(
+    M: int = N_COMPONENTS,
+    prune: float = PRUNE,
+    merge_gate: float = MERGE_GATE,
+    merge_every: int = MERGE_EVERY,
+    name: str = "gsf",
+) -> Estimator:
+    """A Gaussian-sum EKF plug-in with ``M`` components (the registered ``gsf`` uses the defaults)."""
+    make_params(DriveConfig(), M, prune, merge_gate, merge_every)  # validate now, not inside a study
+    return Estimator(
+        name=name,
+        description=f"Gaussian-sum EKF: {M} EKFs over angle hypotheses, likelihood-weighted, pruned and merged",
+        init=gsf_init,
+        step=gsf_step,
+        make_params=lambda config: make_params(config, M, prune, merge_gate, merge_every),
+        nees_start=0,
+    )
+
+
+GSF = gaussian_sum_ekf()

@@ -1,0 +1,141 @@
+"""The Gaussian-sum EKF: prior split, Bayes weights against an independent filterpy bank, merge moments,
+one component = the EKF, consistency where the position is unknown, and the runs the EKF loses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+from test_estimators import filterpy_bank_step, make_filterpy_ekf, wrap
+
+from pmsm.estimators.gsf import _merge, gaussian_sum_ekf, split_prior
+from pmsm.params import DriveConfig
+from pmsm.scenarios import get_scenario
+from pmsm.simulation import estimate_offline, run_study, simulate
+
+
+def mixture_moments(X, P, w):
+    """Mixture mean and covariance in the chart of the heaviest component (angle differences wrapped)."""
+    ref = int(np.argmax(w))
+    D = X - X[ref]
+    D[:, 3] = wrap(D[:, 3])
+    mean_d = w @ D
+    m = X[ref] + mean_d
+    m[3] = wrap(m[3])
+    E = D - mean_d
+    C = np.einsum("k,kij->ij", w, P) + np.einsum("k,ki,kj->ij", w, E, E)
+    return m, C
+
+
+def split(x0, P0, M):
+    X, P, w = np.empty((M, 4)), np.empty((M, 4, 4)), np.empty(M)
+    split_prior(x0, P0, M, X, P, w)
+    return X, P, w
+
+
+@pytest.mark.parametrize("var", [1e-4, 0.01, 0.3])
+def test_split_of_a_narrow_prior_keeps_its_moments(var):
+    x0 = np.array([0.1, -0.2, 1.0, 0.5])
+    L = np.array([[1, 0, 0, 0], [0.2, 1, 0, 0], [0.1, -0.3, 1, 0], [0.4, 0.2, 0.5, 1.0]])
+    P0 = L @ np.diag([0.01, 0.02, 0.01, var]) @ L.T  # the angle correlated with every other state
+    X, P, w = split(x0, P0, 8)
+    assert w.sum() == pytest.approx(1.0, abs=1e-14)
+    m, C = mixture_moments(X, P, w)
+    np.testing.assert_allclose(m, x0, atol=1e-12)
+    np.testing.assert_allclose(C, P0, rtol=1e-12, atol=1e-15)
+    assert np.all(np.linalg.eigvalsh(P) > -1e-15)
+
+
+def test_split_of_an_unknown_angle_matches_the_wrapped_normal():
+    sc = get_scenario("seed-ptheta-10")
+    X, P, w = split(sc.x0, sc.P0, 9)
+    # trigonometric moments of the mixture: E e^{i n theta} = sum w_k e^{i n theta_k} e^{-n^2 s_k^2 / 2}
+    for n in (1, 2):
+        mix = np.sum(w * np.exp(1j * n * X[:, 3] - 0.5 * n * n * P[:, 3, 3]))
+        exact = np.exp(1j * n * sc.x0[3] - 0.5 * n * n * sc.P0[3, 3])
+        assert abs(mix - exact) < 2e-3
+    np.testing.assert_allclose(P[:, :3, :3], np.broadcast_to(sc.P0[:3, :3], (9, 3, 3)))
+
+
+def test_one_component_is_the_ekf(recorded_data):
+    y, u, _ = recorded_data
+    xe, Pe, ne = estimate_offline(y, u, estimator="ekf", scenario="seed-ptheta-1")
+    xg, Pg, ng = estimate_offline(y, u, estimator=gaussian_sum_ekf(M=1), scenario="seed-ptheta-1")
+    np.testing.assert_array_equal(xg, xe)
+    np.testing.assert_array_equal(Pg, Pe)
+    np.testing.assert_array_equal(ng[1:], ne[1:])
+
+
+def test_bank_matches_filterpy_components_with_bayes_weights(recorded_data):
+    """No pruning or merging: every component is filterpy's EKF, weights by the innovation likelihood."""
+    y, u, _ = recorded_data
+    sc = get_scenario("seed-ptheta-10")
+    config = DriveConfig()
+    M = 5
+    X, P, w = split(sc.x0, sc.P0, M)
+    bank = [make_filterpy_ekf(X[k], P[k], config) for k in range(M)]
+    xg, Pg, _ = estimate_offline(y, u, estimator=gaussian_sum_ekf(M=M, prune=0.0, merge_gate=0.0), scenario=sc)
+    m, C = mixture_moments(X, P, w)
+    np.testing.assert_allclose(xg[0], m, atol=1e-12)
+    for k in range(1, y.shape[0]):
+        like = np.empty(M)
+        for j, f in enumerate(bank):
+            filterpy_bank_step(f, u[k - 1], y[k])
+            like[j] = stats.multivariate_normal(np.zeros(2), f.S).pdf(f.y.ravel())
+        w = w * like
+        w /= w.sum()
+        Xk = np.array([f.x.ravel() for f in bank])
+        Pk = np.array([f.P for f in bank])
+        m, C = mixture_moments(Xk, Pk, w)
+        np.testing.assert_allclose(xg[k], m, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(Pg[k], C, rtol=1e-7, atol=1e-12)
+
+
+def test_merge_preserves_the_pair_moments():
+    rng = np.random.default_rng(4)
+    X = np.array([[0.1, 0.2, 1.0, math.pi - 0.01], [0.12, 0.19, 1.01, -math.pi + 0.02], [0, 0, 1.0, 0.0]])
+    P = np.empty((3, 4, 4))
+    for k in range(3):
+        G = rng.normal(size=(4, 4))
+        P[k] = 0.01 * (G @ G.T) + 0.05 * np.eye(4)
+    w = np.array([0.3, 0.5, 0.2])
+    alive = np.ones(3, dtype=bool)
+    m_pair, C_pair = mixture_moments(X[:2], P[:2], w[:2] / 0.8)  # the pair straddles the wrap at pi
+    X2, P2, w2 = X.copy(), P.copy(), w.copy()
+    _merge(X2, P2, w2, alive, 1.0, np.empty(4))
+    assert list(alive) == [True, False, True]  # the third is pi away in angle: kept apart
+    assert w2[0] == pytest.approx(0.8) and w2[1] == 0.0
+    np.testing.assert_allclose(X2[0], m_pair, atol=1e-14)
+    np.testing.assert_allclose(P2[0], C_pair, atol=1e-14)
+    np.testing.assert_array_equal(X2[2], X[2])
+
+
+@pytest.fixture(scope="module")
+def unknown_angle():
+    """PI with each estimator, P_theta = 10, 300 runs of 2 s, seed 0 (the study's seed, a subset of its runs)."""
+    return {e: run_study("seed-ptheta-10", estimator=e, controller="pi", runs=300, seed=0) for e in ("ekf", "gsf")}
+
+
+def test_gsf_keeps_the_runs_the_ekf_loses(unknown_angle):
+    ekf, gsf = unknown_angle["ekf"].per_run, unknown_angle["gsf"].per_run
+    lost = np.flatnonzero(ekf["wrong_direction"] == 1)
+    assert lost.size >= 1  # seed 0 holds EKF failures among its first 300 runs
+    assert gsf["wrong_direction"].sum() == 0
+    assert gsf["diverged"].sum() == 0
+
+
+def test_gsf_is_consistent_where_the_position_is_unknown(unknown_angle):
+    """NEES over 4 states: the GSF's pooled mean lies near 4 while the EKF's is several times too large."""
+    assert unknown_angle["ekf"].summary["nees_mean"] > 10.0
+    assert 3.6 < unknown_angle["gsf"].summary["nees_mean"] < 4.6
+
+
+def test_gsf_in_the_closed_loop_of_a_wrong_direction_run(unknown_angle):
+    """A run the EKF loses (seed 0): the GSF's angle error settles below 0.3 rad within 0.5 s."""
+    run = int(np.flatnonzero(unknown_angle["ekf"].per_run["wrong_direction"] == 1)[0])
+    tr = simulate("seed-ptheta-10", estimator="gsf", seed=0, run=run, horizon_s=1.0)
+    err = np.abs(wrap(tr.data["theta_hat"] - tr.data["theta"]))
+    assert np.all(err[4000:] < 0.3)
+    assert tr.data["omega"][-1] > 0.5
