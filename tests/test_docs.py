@@ -55,7 +55,31 @@ def test_study_tables_are_rendered_from_the_stored_results():
     study = json.loads((ROOT / "docs/results/study.json").read_text())
     text = README.read_text()
     assert _block(text, "study") == results_table(study["records"])
-    assert _block(text, "study-tests") == paired_table(study["paired_vs_pi"])
-    runs = {(r["scenario"], r["controller"]): r["runs"] for r in study["records"]}
-    assert {c for _, c in runs} == {"pi", "lqg", "cautious", "dual", "oracle"}
-    assert all(n >= (10000 if sc == "seed-ptheta-10" else 2000) for (sc, _), n in runs.items())
+    assert _block(text, "study-tests") == paired_table(study["paired"])
+    runs = {(r["scenario"], r["controller"], r["estimator"]): r["runs"] for r in study["records"]}
+    assert {c for _, c, _ in runs} == {"pi", "lqg", "cautious", "dual", "oracle"}
+    assert {e for _, _, e in runs} == {"ekf", "gsf"}
+    assert len(runs) == 3 * 5 * 2
+    assert all(n >= (10000 if sc == "seed-ptheta-10" else 2000) for (sc, _, _), n in runs.items())
+
+
+def test_study_paired_tests_follow_from_the_stored_runs():
+    """Recompute every paired comparison in README from the per-run outcomes stored beside it."""
+    import pyarrow.parquet as pq
+
+    from pmsm.metrics import mcnemar_exact, paired_difference
+
+    study = json.loads((ROOT / "docs/results/study.json").read_text())
+
+    def runs(sc, ce):
+        t = pq.read_table(ROOT / "docs/results/study_runs" / f"{sc}__{ce.replace('/', '__')}.parquet")
+        return {k: t[k].to_numpy() for k in t.column_names}
+
+    for t in study["paired"]:
+        a, b = runs(t["scenario"], f"{t['controller']}/{t['estimator']}"), runs(t["scenario"], t["reference"])
+        ok = (a["diverged"] == 0) & (b["diverged"] == 0)
+        mc = mcnemar_exact(a["wrong_direction"][ok] == 1, b["wrong_direction"][ok] == 1)
+        dl = paired_difference(a["loss"][ok], b["loss"][ok])
+        assert (mc["only_a"], mc["only_b"]) == (t["wd_only_a"], t["wd_only_b"])
+        assert mc["p_value"] == pytest.approx(t["wd_p_value"], rel=1e-12)
+        assert dl["mean"] == pytest.approx(t["dloss_mean"], rel=1e-12)

@@ -139,7 +139,7 @@ def test_reduced_ekf_matches_its_equations_in_numpy(recorded_data):
     assert Ph[-1, 3, 3] < 0.5 * Ph[0, 3, 3]
 
 
-@pytest.mark.parametrize("estimator", ["ekf", "reduced-ekf"])
+@pytest.mark.parametrize("estimator", ["ekf", "reduced-ekf", "gsf"])
 @pytest.mark.parametrize("scenario", ["seed-ptheta-1", "seed-ptheta-10"])
 def test_covariances_stay_symmetric_and_psd(recorded_data, estimator, scenario):
     y, u, _ = recorded_data

@@ -36,20 +36,25 @@ def test_readme_results(root, monkeypatch, capsys):
 
 
 def test_controller_study(root, monkeypatch, capsys):
-    run_example(
-        "controller_study.py",
-        "--controllers",
-        "pi,dual",
-        "--scale",
-        "0.001",
-        "--root",
-        str(root),
-        monkeypatch=monkeypatch,
-    )
+    argv = ("--controllers", "pi,dual", "--scale", "0.001", "--root", str(root))
+    run_example("controller_study.py", *argv, monkeypatch=monkeypatch)
     study = json.loads((root / "docs/results/study.json").read_text())
-    assert {r["controller"] for r in study["records"]} == {"pi", "dual"}
-    assert [t["controller"] for t in study["paired_vs_pi"]] == ["dual"] * 3
-    assert "| seed-ptheta-10 | dual | ekf | 10 |" in (root / "README.md").read_text()
+    assert {(r["controller"], r["estimator"]) for r in study["records"]} == {
+        ("pi", "ekf"), ("dual", "ekf"), ("pi", "gsf"), ("dual", "gsf"),
+    }  # fmt: skip
+    pairs = [(t["controller"], t["estimator"], t["reference"]) for t in study["paired"]]
+    assert pairs == [("dual", "ekf", "pi/ekf"), ("pi", "gsf", "pi/ekf"), ("dual", "gsf", "pi/ekf"),
+                     ("dual", "gsf", "pi/gsf")] * 3  # fmt: skip
+    readme = (root / "README.md").read_text()
+    assert "| seed-ptheta-10 | dual | gsf | 10 |" in readme
+    assert "| seed-ptheta-10 | dual | gsf | pi/gsf | 10 |" in readme
+    first = capsys.readouterr().out
+    # a second run reads every stored cell back instead of rerunning it, with the same tables
+    run_example("controller_study.py", *argv, monkeypatch=monkeypatch)
+    second = capsys.readouterr().out
+    assert second.count(", stored)") == 12 and ", stored)" not in first
+    assert second.split("\n| scenario")[1:] == first.split("\n| scenario")[1:]
+    assert json.loads((root / "docs/results/study.json").read_text())["records"] == study["records"]
 
 
 def test_hyperstate_study(root, monkeypatch, capsys):

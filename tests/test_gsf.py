@@ -139,3 +139,11 @@ def test_gsf_in_the_closed_loop_of_a_wrong_direction_run(unknown_angle):
     err = np.abs(wrap(tr.data["theta_hat"] - tr.data["theta"]))
     assert np.all(err[4000:] < 0.3)
     assert tr.data["omega"][-1] > 0.5
+
+
+def test_gsf_rows_do_not_depend_on_chunking_or_threads():
+    kw = dict(estimator="gsf", controller="cautious", runs=12, horizon_s=0.05, seed=2)
+    a = run_study("seed-ptheta-10", chunk_size=5, threads=2, **kw).per_run
+    b = run_study("seed-ptheta-10", chunk_size=12, threads=1, **kw).per_run
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

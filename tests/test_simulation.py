@@ -8,7 +8,7 @@ import pytest
 from pmsm.simulation import estimate_offline, simulate
 
 
-@pytest.mark.parametrize("estimator", ["ekf", "reduced-ekf"])
+@pytest.mark.parametrize("estimator", ["ekf", "reduced-ekf", "gsf"])
 def test_offline_filter_reproduces_the_closed_loop_beliefs(estimator):
     tr = simulate("seed-ptheta-10", estimator=estimator, seed=0, run=3, horizon_s=0.1)
     d = tr.data
