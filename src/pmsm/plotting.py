@@ -14,7 +14,7 @@ import numpy as np
 
 from pmsm.simulation import StudyResult, Trajectory
 
-__all__ = ["plot_loss_distributions", "plot_trajectory"]
+__all__ = ["plot_belief_comparison", "plot_loss_distributions", "plot_trajectory"]
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -72,5 +72,35 @@ def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) ->
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("fraction of runs with loss >= x")
     axes[0][-1].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_belief_comparison(
+    trajs: Sequence[Trajectory], labels: Sequence[str], path: str | Path, title: str = ""
+) -> None:
+    """The same run under several estimators/controllers: true and estimated speed, and the wrapped angle
+    error with each belief's +-2 sigma band (how a filter that locks onto the mirror differs from one
+    that keeps both hypotheses)."""
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, constrained_layout=True)
+    for k, (tr, label) in enumerate(zip(trajs, labels, strict=True)):
+        d = tr.data
+        t = d["t"]
+        c = f"C{k}"
+        ax[0].plot(t, d["omega"], color=c, lw=1.4, label=f"{label}: true omega")
+        ax[0].plot(t, d["omega_hat"], color=c, lw=0.9, ls=":", label=f"{label}: estimate")
+        err = _wrap(d["theta_hat"] - d["theta"])
+        sig = np.minimum(2.0 * np.sqrt(np.clip(d["var_theta"], 0.0, None)), math.pi)
+        ax[1].fill_between(t, -sig, sig, color=c, alpha=0.15)
+        ax[1].plot(t, err, color=c, lw=1.0, label=f"{label}: theta error, +-2 sigma band")
+    ax[0].axhline(trajs[0].omega_bar, color="k", ls="--", lw=0.8, label="requested")
+    ax[0].set_ylabel("omega [rad/s]")
+    ax[0].legend(loc="best", fontsize=7)
+    ax[1].set_ylim(-math.pi, math.pi)
+    ax[1].set_ylabel("theta_hat - theta [rad]")
+    ax[1].set_xlabel("t [s]")
+    ax[1].legend(loc="best", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
