@@ -48,15 +48,17 @@ def replace_block(path: str | Path, name: str, body: str) -> None:
 
 
 def paired_table(tests: list[dict]) -> str:
-    """Paired comparisons against PI (records of examples/controller_study.py): McNemar and loss difference."""
+    """Paired comparisons of study cells against a reference cell (examples/controller_study.py):
+    the exact McNemar test on the wrong-direction outcomes and a paired t interval on the loss."""
     lines = [
-        "| scenario | controller vs PI | runs | wrong dir. only this / only PI | McNemar p | "
-        "loss difference (this - PI) [95% CI] |",
-        "|---|---|---|---|---|---|",
+        "| scenario | controller | estimator | vs | runs | wrong dir. only this / only ref. | McNemar p | "
+        "loss difference (this - ref.) [95% CI] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for t in tests:
         lines.append(
-            f"| {t['scenario']} | {t['controller']} | {t['runs']} | {t['wd_only_a']} / {t['wd_only_b']} | "
-            f"{t['wd_p_value']:.2g} | {t['dloss_mean']:.4g} [{t['dloss_ci_low']:.4g}, {t['dloss_ci_high']:.4g}] |"
+            f"| {t['scenario']} | {t['controller']} | {t['estimator']} | {t['reference']} | {t['runs']} | "
+            f"{t['wd_only_a']} / {t['wd_only_b']} | {t['wd_p_value']:.2g} | "
+            f"{t['dloss_mean']:.4g} [{t['dloss_ci_low']:.4g}, {t['dloss_ci_high']:.4g}] |"
         )
     return "\n".join(lines)
