@@ -53,7 +53,10 @@ def test_controller_study(root, monkeypatch, capsys):
     run_example("controller_study.py", *argv, monkeypatch=monkeypatch)
     second = capsys.readouterr().out
     assert second.count(", stored)") == 12 and ", stored)" not in first
-    assert second.split("\n| scenario")[1:] == first.split("\n| scenario")[1:]
+    def tables(out):
+        return out[out.index("\n| scenario") : out.index("study compute time")]
+
+    assert tables(second) == tables(first)
     assert json.loads((root / "docs/results/study.json").read_text())["records"] == study["records"]
 
 
