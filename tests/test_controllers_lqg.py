@@ -155,9 +155,10 @@ def test_closed_loop_reaches_the_requested_speed_in_the_easy_scenario(name):
     assert abs(np.mean(pr["omega_tail_mean"]) - OMEGA_BAR) < 0.05
 
 
+@pytest.mark.parametrize("estimator", ["reduced-ekf", "gsf"])
 @pytest.mark.parametrize("name", ["lqg", "cautious", "dual"])
-def test_runs_with_the_reduced_ekf(name):
-    res = run_study("seed-ptheta-1", estimator="reduced-ekf", controller=name, runs=4, horizon_s=0.1, threads=1)
+def test_runs_with_other_estimators(name, estimator):
+    res = run_study("seed-ptheta-1", estimator=estimator, controller=name, runs=4, horizon_s=0.1, threads=1)
     assert res.summary["diverged"] == 0
     assert np.all(np.isfinite(res.per_run["loss"]))
 
