@@ -29,9 +29,9 @@ def mixture_moments(X, P, w):
     return m, C
 
 
-def split(x0, P0, M):
+def split(x0, P0, M, split_sigma=0.0):
     X, P, w = np.empty((M, 4)), np.empty((M, 4, 4)), np.empty(M)
-    split_prior(x0, P0, M, X, P, w)
+    split_prior(x0, P0, M, split_sigma, X, P, w)
     return X, P, w
 
 
@@ -59,13 +59,41 @@ def test_split_of_an_unknown_angle_matches_the_wrapped_normal():
     np.testing.assert_allclose(P[:, :3, :3], np.broadcast_to(sc.P0[:3, :3], (9, 3, 3)))
 
 
-def test_one_component_is_the_ekf(recorded_data):
+@pytest.mark.parametrize(
+    ("scenario", "estimator"),
+    [("seed-ptheta-1", gaussian_sum_ekf(M=1)), ("seed-ptheta-0.01", "gsf")],  # one component; a narrow prior
+)
+def test_one_component_is_the_ekf(recorded_data, scenario, estimator):
     y, u, _ = recorded_data
-    xe, Pe, ne = estimate_offline(y, u, estimator="ekf", scenario="seed-ptheta-1")
-    xg, Pg, ng = estimate_offline(y, u, estimator=gaussian_sum_ekf(M=1), scenario="seed-ptheta-1")
+    xe, Pe, ne = estimate_offline(y, u, estimator="ekf", scenario=scenario)
+    xg, Pg, ng = estimate_offline(y, u, estimator=estimator, scenario=scenario)
     np.testing.assert_array_equal(xg, xe)
     np.testing.assert_array_equal(Pg, Pe)
     np.testing.assert_array_equal(ng[1:], ne[1:])
+
+
+def test_a_prior_narrower_than_split_sigma_is_one_component():
+    sc = get_scenario("seed-ptheta-0.01")
+    X, P, w = split(sc.x0, sc.P0, 9, split_sigma=0.25)
+    assert w[0] == 1.0 and np.all(w[1:] == 0.0)
+    np.testing.assert_array_equal(X[0], sc.x0)
+    np.testing.assert_array_equal(P[0], sc.P0)
+    assert split(sc.x0, sc.P0, 9, split_sigma=0.05)[2].min() > 0.0  # below its std it splits
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"M": 0}, "at least 1 component"),
+        ({"prune": 0.5}, r"prune must lie in \[0, 1/M\)"),
+        ({"split_sigma": -1.0}, "split_sigma must be >= 0"),
+        ({"merge_gate": float("nan")}, "merge_gate must be >= 0"),
+        ({"merge_every": 0}, "merge_every >= 1"),
+    ],
+)
+def test_bad_options_are_refused_with_a_clear_message(options, message):
+    with pytest.raises(ValueError, match=message):
+        gaussian_sum_ekf(**options)
 
 
 def test_bank_matches_filterpy_components_with_bayes_weights(recorded_data):

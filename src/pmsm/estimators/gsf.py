@@ -20,6 +20,10 @@ spread reproduces ``N(mu, sigma^2)``. (A grid on ``mu +- 3 sigma`` is stretched 
 ``sigma^2 - sigma_c^2`` exactly: the mixture then has the prior's mean and covariance.) The other states
 take their conditional mean and covariance given the component angle (linear-Gaussian regression on ``P0[:, theta]``).
 
+A prior whose angle std is at most ``split_sigma`` (0.25 rad) is not split: one EKF linearises well over
+it, and components closer than their own spread would only cost time (the filter is then the EKF, bit for
+bit). With ``P_theta = 1`` or ``10`` the prior is split.
+
 Bookkeeping (fixed cost, nothing allocated per step):
 
 - *pruning*: a component whose weight falls below ``prune`` is dropped for good (its EKF no longer runs);
@@ -38,6 +42,7 @@ is the weighted mean of the components' NIS (for diagnostics).
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -54,25 +59,28 @@ __all__ = ["GSF", "GSFParams", "gaussian_sum_ekf", "split_prior"]
 
 N_COMPONENTS = 9  # odd: the grid holds the prior mean and no point sits pi away from it
 PRUNE = 1e-6
-MERGE_GATE = 0.05
+MERGE_GATE = 0.5
+SPLIT_SIGMA = 0.25  # rad: a prior angle std up to this is one EKF (the linearisation holds over it)
 MERGE_EVERY = 8
 
 
 class GSFParams(NamedTuple):
     ekf: EKFParams
     M: int  # number of components at the start
+    split_sigma: float  # prior angle std (rad) up to which the prior is not split
     prune: float  # weight below which a component is dropped
     merge_gate: float  # Mahalanobis distance^2 (angle and speed) below which two components are merged
     merge_every: int  # steps between merge passes
 
 
 @kernel
-def split_prior(x0, P0, M: int, X, P, w) -> None:
+def split_prior(x0, P0, M: int, split_sigma: float, X, P, w) -> None:
     """Split ``N(x0, P0)`` along the angle into ``M`` components (module docstring): means ``X`` (M, 4),
-    covariances ``P`` (M, 4, 4), normalised weights ``w`` (M,)."""
+    covariances ``P`` (M, 4, 4), normalised weights ``w`` (M,). A prior with angle std ``<= split_sigma``
+    stays one component (the others get weight 0)."""
     var = P0[3, 3]
     sigma = math.sqrt(var)
-    if M == 1 or var <= 0.0:
+    if M == 1 or sigma <= split_sigma:
         for k in range(M):
             w[k] = 1.0 if k == 0 else 0.0
             for i in range(4):
@@ -116,18 +124,24 @@ def split_prior(x0, P0, M: int, X, P, w) -> None:
 
 def make_params(
     config: DriveConfig,
+    *,
     M: int = N_COMPONENTS,
+    split_sigma: float = SPLIT_SIGMA,
     prune: float = PRUNE,
     merge_gate: float = MERGE_GATE,
     merge_every: int = MERGE_EVERY,
 ) -> GSFParams:
     if M < 1:
         raise ValueError(f"the Gaussian sum needs at least 1 component, got M = {M}")
+    if not split_sigma >= 0.0:
+        raise ValueError(f"split_sigma must be >= 0 rad, got {split_sigma}")
     if not 0.0 <= prune < 1.0 / M:
         raise ValueError(f"prune must lie in [0, 1/M) = [0, {1.0 / M:g}), got {prune}")
-    if merge_gate < 0.0 or merge_every < 1:
-        raise ValueError("merge_gate must be >= 0 and merge_every >= 1")
-    return GSFParams(ekf_make_params(config), int(M), float(prune), float(merge_gate), int(merge_every))
+    if not merge_gate >= 0.0 or merge_every < 1:
+        raise ValueError(f"merge_gate must be >= 0 and merge_every >= 1, got {merge_gate} and {merge_every}")
+    return GSFParams(
+        ekf_make_params(config), int(M), float(split_sigma), float(prune), float(merge_gate), int(merge_every)
+    )
 
 
 @kernel
@@ -200,7 +214,7 @@ def gsf_init(p: GSFParams, x0, P0, y0, xh, Ph):
     X = np.empty((M, 4))
     P = np.empty((M, 4, 4))
     w = np.empty(M)
-    split_prior(x0, P0, M, X, P, w)
+    split_prior(x0, P0, M, p.split_sigma, X, P, w)
     alive = np.empty(M, dtype=np.bool_)
     for k in range(M):
         alive[k] = w[k] > p.prune
@@ -262,21 +276,17 @@ def gsf_step(p: GSFParams, xh, Ph, ws, u, y) -> float:
     return nis_mean
 
 
-def gaussian_sum_ekf(
-    M: int = N_COMPONENTS,
-    prune: float = PRUNE,
-    merge_gate: float = MERGE_GATE,
-    merge_every: int = MERGE_EVERY,
-    name: str = "gsf",
-) -> Estimator:
-    """A Gaussian-sum EKF plug-in with ``M`` components (the registered ``gsf`` uses the defaults)."""
-    make_params(DriveConfig(), M, prune, merge_gate, merge_every)  # validate now, not inside a study
+def gaussian_sum_ekf(name: str = "gsf", **options: float) -> Estimator:
+    """A Gaussian-sum EKF plug-in; ``options`` are :func:`make_params`'s (``M``, ``split_sigma``, ``prune``,
+    ``merge_gate``, ``merge_every``). The registered ``gsf`` uses the defaults."""
+    make_params(DriveConfig(), **options)  # validate now, not inside a study
+    M = options.get("M", N_COMPONENTS)
     return Estimator(
         name=name,
-        description=f"Gaussian-sum EKF: {M} EKFs over angle hypotheses, likelihood-weighted, pruned and merged",
+        description=f"Gaussian-sum EKF: up to {M} EKFs over angle hypotheses, likelihood-weighted, pruned, merged",
         init=gsf_init,
         step=gsf_step,
-        make_params=lambda config: make_params(config, M, prune, merge_gate, merge_every),
+        make_params=partial(make_params, **options),
         nees_start=0,
     )
 
