@@ -30,7 +30,8 @@ def root(tmp_path):
 def test_readme_results(root, monkeypatch, capsys):
     run_example("readme_results.py", "--runs", "3", "--root", str(root), monkeypatch=monkeypatch)
     records = json.loads((root / "docs/results/baseline.json").read_text())
-    assert len(records) == 6 and all(r["runs"] == 3 for r in records)
+    assert len(records) == 9 and all(r["runs"] == 3 for r in records)
+    assert {(r["controller"], r["estimator"]) for r in records} == {("pi", "ekf"), ("pi", "gsf"), ("oracle", "ekf")}
     assert "| seed-ptheta-10 | pi | ekf | 3 |" in (root / "README.md").read_text()
     assert (root / "docs/figures/wrong_direction_run.png").stat().st_size > 10_000
 
@@ -53,6 +54,7 @@ def test_controller_study(root, monkeypatch, capsys):
     run_example("controller_study.py", *argv, monkeypatch=monkeypatch)
     second = capsys.readouterr().out
     assert second.count(", stored)") == 12 and ", stored)" not in first
+
     def tables(out):
         return out[out.index("\n| scenario") : out.index("study compute time")]
 

@@ -158,7 +158,7 @@ def _print_table(scenario: str, records: list[dict]) -> None:
 def compare_cmd(
     scenario: Annotated[str, typer.Option(help="scenario name, comma-separated names, or 'all'")] = "all",
     controller: Annotated[str, typer.Option(help="controller name(s), comma-separated")] = "pi",
-    estimator: Annotated[str, typer.Option(help="estimator name(s), comma-separated")] = "ekf",
+    estimator: Annotated[str, typer.Option(help="estimator name(s), comma-separated")] = "ekf,gsf",
     plant: PlantOpt = "euler-ab",
     runs: Annotated[int, typer.Option(help="Monte Carlo runs per cell")] = 1000,
     horizon: HorizonOpt = 2.0,
