@@ -21,6 +21,22 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.angle(np.exp(1j * a))
 
 
+def _angle_error(ax, d: dict, color: str, label: str, alpha: float) -> None:
+    """Wrapped ``theta_hat - theta`` with the belief's +-2 sigma band (clipped at pi)."""
+    sig = np.minimum(2.0 * np.sqrt(np.clip(d["var_theta"], 0.0, None)), math.pi)
+    ax.fill_between(d["t"], -sig, sig, color=color, alpha=alpha)
+    ax.plot(d["t"], _wrap(d["theta_hat"] - d["theta"]), color=color, lw=1.0, label=label)
+    ax.set_ylim(-math.pi, math.pi)
+    ax.set_ylabel("theta_hat - theta [rad]")
+
+
+def _finish(fig, path: str | Path, title: str) -> None:
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "") -> None:
     """Speed (true, estimated, requested), wrapped theta error with +-2 sigma, and the inputs."""
     d = tr.data
@@ -31,24 +47,14 @@ def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "") -> None:
     ax[0].axhline(tr.omega_bar, color="k", ls="--", lw=0.8, label="requested")
     ax[0].set_ylabel("omega [rad/s]")
     ax[0].legend(loc="best", fontsize=8)
-    err = _wrap(d["theta_hat"] - d["theta"])
-    sig = 2.0 * np.sqrt(np.clip(d["var_theta"], 0.0, None))
-    ax[1].fill_between(
-        t, -np.minimum(sig, math.pi), np.minimum(sig, math.pi), color="C1", alpha=0.25, label="+-2 sigma"
-    )
-    ax[1].plot(t, err, color="C1", lw=1.0, label="theta error (wrapped)")
-    ax[1].set_ylim(-math.pi, math.pi)
-    ax[1].set_ylabel("theta_hat - theta [rad]")
+    _angle_error(ax[1], d, "C1", "theta error (wrapped), +-2 sigma band", alpha=0.25)
     ax[1].legend(loc="best", fontsize=8)
     ax[2].plot(t, d["u_alpha"], lw=0.8, label="u_alpha")
     ax[2].plot(t, d["u_beta"], lw=0.8, label="u_beta")
     ax[2].set_ylabel("u [V]")
     ax[2].set_xlabel("t [s]")
     ax[2].legend(loc="best", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, path, title)
 
 
 def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) -> None:
@@ -89,18 +95,10 @@ def plot_belief_comparison(
         c = f"C{k}"
         ax[0].plot(t, d["omega"], color=c, lw=1.4, label=f"{label}: true omega")
         ax[0].plot(t, d["omega_hat"], color=c, lw=0.9, ls=":", label=f"{label}: estimate")
-        err = _wrap(d["theta_hat"] - d["theta"])
-        sig = np.minimum(2.0 * np.sqrt(np.clip(d["var_theta"], 0.0, None)), math.pi)
-        ax[1].fill_between(t, -sig, sig, color=c, alpha=0.15)
-        ax[1].plot(t, err, color=c, lw=1.0, label=f"{label}: theta error, +-2 sigma band")
+        _angle_error(ax[1], d, c, f"{label}: theta error, +-2 sigma band", alpha=0.15)
     ax[0].axhline(trajs[0].omega_bar, color="k", ls="--", lw=0.8, label="requested")
     ax[0].set_ylabel("omega [rad/s]")
     ax[0].legend(loc="best", fontsize=7)
-    ax[1].set_ylim(-math.pi, math.pi)
-    ax[1].set_ylabel("theta_hat - theta [rad]")
     ax[1].set_xlabel("t [s]")
     ax[1].legend(loc="best", fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, path, title)
