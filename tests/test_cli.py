@@ -51,7 +51,10 @@ def test_compare_json_is_only_json_with_the_contract_keys(capsys):
     )
     assert code == 0
     records = json.loads(out)
-    assert [r["controller"] for r in records] == ["pi", "oracle"]
+    # the default estimators are the EKF and the Gaussian sum, each with every controller
+    assert [(r["estimator"], r["controller"]) for r in records] == [
+        ("ekf", "pi"), ("ekf", "oracle"), ("gsf", "pi"), ("gsf", "oracle"),
+    ]  # fmt: skip
     for r in records:
         assert JSON_KEYS <= set(r)
         assert r["runs"] == 8 and r["horizon_s"] == pytest.approx(0.05) and r["seed"] == 0
@@ -75,9 +78,10 @@ def test_compare_table_and_out_folder(capsys, tmp_path):
     assert "seed-ptheta-0.01" in out and "wrong dir." in out
     import pyarrow.parquet as pq
 
-    table = pq.read_table(tmp_path / "res" / "seed-ptheta-0.01__pi__ekf.parquet")
-    assert table.num_rows == 6 and "loss" in table.column_names
-    assert json.loads((tmp_path / "res" / "summary.json").read_text())[0]["runs"] == 6
+    for est in ("ekf", "gsf"):
+        table = pq.read_table(tmp_path / "res" / f"seed-ptheta-0.01__pi__{est}.parquet")
+        assert table.num_rows == 6 and "loss" in table.column_names
+    assert [r["runs"] for r in json.loads((tmp_path / "res" / "summary.json").read_text())] == [6, 6]
 
 
 def test_compare_json_matches_the_api(capsys):
