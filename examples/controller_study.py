@@ -6,7 +6,8 @@ random numbers). Every cell's per-run outcomes go to ``docs/results/study_runs/`
 interrupted study resumes where it stopped (a stored cell with the same runs and seed is read back, not
 rerun). Writes docs/results/study.json, docs/figures/study_loss.png and the ``study`` and ``study-tests``
 blocks of README.md: paired comparisons (exact McNemar test on the wrong-direction outcomes, paired t
-interval on the loss) of every cell against PI with the EKF, and against PI with the same estimator.
+interval on the loss) of every cell against PI with the same estimator, and of PI, cautious and dual on the
+Gaussian sum against PI with the EKF.
 
     python examples/controller_study.py [--controllers pi,lqg,cautious,dual,oracle] [--estimators ekf,gsf]
                                         [--scale 1.0] [--fresh]
@@ -78,11 +79,14 @@ def paired(res: StudyResult, ref: StudyResult) -> dict:
 
 
 def paired_tests(results: list[StudyResult]) -> list[dict]:
-    """Every cell against PI + EKF and, for another estimator, against PI with that estimator too."""
+    """Every cell against PI with the same estimator; the PI, cautious and dual cells of another estimator
+    also against PI + EKF (the baseline of the core study)."""
     cells = {(r.scenario, r.controller, r.estimator): r for r in results}
     tests = []
     for r in results:
-        refs = [("pi", "ekf")] + ([("pi", r.estimator)] if r.estimator != "ekf" else [])
+        refs = [("pi", r.estimator)]
+        if r.estimator != "ekf" and r.controller in ("pi", "cautious", "dual"):
+            refs.insert(0, ("pi", "ekf"))
         for ref in refs:
             other = cells.get((r.scenario, *ref))
             if other is not None and other is not r:

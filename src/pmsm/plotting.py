@@ -67,12 +67,18 @@ def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) ->
     fig, axes = plt.subplots(
         1, len(scenarios), figsize=(4.2 * len(scenarios), 3.6), squeeze=False, constrained_layout=True
     )
+    # a colour per controller, a line style per estimator
+    colour = {c: f"C{k}" for k, c in enumerate(dict.fromkeys(r.controller for r in results))}
+    style = dict(zip(dict.fromkeys(r.estimator for r in results), ("-", "--", ":", "-."), strict=False))
     for ax, sc in zip(axes[0], scenarios, strict=True):
         for r in (r for r in results if r.scenario == sc):
             ok = r.per_run["diverged"] == 0
             loss = np.sort(r.per_run["loss"][ok])
             surv = 1.0 - np.arange(loss.size) / loss.size
-            ax.loglog(loss, surv, lw=1.2, label=f"{r.controller}/{r.estimator}")
+            ax.loglog(
+                loss, surv, lw=1.2, color=colour[r.controller], ls=style.get(r.estimator, "-"),
+                label=f"{r.controller}/{r.estimator}",
+            )  # fmt: skip
         ax.set_title(sc, fontsize=9)
         ax.set_xlabel("loss per run")
         ax.grid(True, which="both", alpha=0.3)
