@@ -31,6 +31,11 @@ Bookkeeping (fixed cost, nothing allocated per step):
   ``merge_gate`` in the Mahalanobis sense of their summed covariances are replaced by their moment-matched
   sum (angle differences wrapped), so that the bank shrinks to one EKF once the angle is resolved.
 
+Defaults (``M = 9``, ``merge_gate = 0.5``, ``prune = 1e-6``) were checked on the tuning seed 1000, disjoint
+from the study's seed 0: PI at ``P_theta = 10``, 2,000 runs, had no wrong-direction run and a mean loss
+within 0.1 % of 179.2 for every one of ``M = 5, 9, 15`` and ``merge_gate = 0.05, 0.5, 2`` (NEES 4.01 to
+4.03); the gate trades nothing measurable for speed (2.4 to 3.2 M steps/s on 2 cores).
+
 Published belief. The mean and covariance the controllers see are the moments of the mixture taken in the
 chart centred on the heaviest component ``theta_ref``: ``d_k = x_k - xh`` with the angle part
 ``wrap(theta_k - theta_ref) - (theta_hat - theta_ref)``, ``xh = sum w_k x_k`` (in that chart),
