@@ -10,8 +10,10 @@ import pytest
 from scipy import stats
 from test_estimators import filterpy_bank_step, make_filterpy_ekf, wrap
 
-from pmsm.estimators.gsf import _merge, gaussian_sum_ekf, split_prior
-from pmsm.params import DriveConfig
+from pmsm.estimators.gsf import _merge, gaussian_sum_ekf, gsf_init, gsf_step, split_prior
+from pmsm.estimators.gsf import make_params as gsf_make_params
+from pmsm.model import g
+from pmsm.params import DriveConfig, coeffs
 from pmsm.scenarios import get_scenario
 from pmsm.simulation import estimate_offline, run_study, simulate
 
@@ -175,3 +177,80 @@ def test_gsf_rows_do_not_depend_on_chunking_or_threads():
     b = run_study("seed-ptheta-10", chunk_size=12, threads=1, **kw).per_run
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def _g_numpy(co, X, u):
+    """Model (3) for a batch of states (N, 4), transcribed from section 1.2 independently of pmsm.model."""
+    s, c = np.sin(X[:, 3]), np.cos(X[:, 3])
+    return np.column_stack(
+        [
+            co.a * X[:, 0] + co.b * X[:, 2] * s + co.c * u[0],
+            co.a * X[:, 1] - co.b * X[:, 2] * c + co.c * u[1],
+            co.d * X[:, 2] + co.e * (X[:, 1] * c - X[:, 0] * s),
+            X[:, 3] + co.dt * X[:, 2],
+        ]
+    )
+
+
+def _particle_posteriors(y, u, steps, n, config, rng):
+    """A particle filter with the optimal proposal: a sample-based reference posterior, free of any
+    linearisation. The sensor sees the currents linearly and the noise is additive Gaussian, so
+    ``p(x_k | x_{k-1}, y_k)`` is Gaussian and the weights are ``p(y_k | x_{k-1}) = N(y_k; g(x_{k-1})[:2], S)``
+    with ``S = Q[:2, :2] + R`` (Doucet, Godsill and Andrieu, Stat. Comput. 2000); systematic resampling
+    when the effective sample size falls below n / 2."""
+    sc = get_scenario("seed-ptheta-10")
+    co = coeffs(config)
+    Q, R = config.noise.Q_array, config.noise.R_array
+    S = Q[:2, :2] + R
+    K = Q[:, :2] @ np.linalg.inv(S)
+    L = np.linalg.cholesky(Q - K @ Q[:2, :])
+    Si = np.linalg.inv(S)
+    X = rng.multivariate_normal(sc.x0, sc.P0, size=n)
+    logw = np.zeros(n)
+    out = []
+    for k in range(1, steps + 1):
+        m = _g_numpy(co, X, u[k - 1])
+        r = y[k] - m[:, :2]
+        logw = logw - 0.5 * np.einsum("ni,ij,nj->n", r, Si, r)
+        X = m + r @ K.T + rng.standard_normal((n, 4)) @ L.T
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        out.append((X.copy(), w))
+        if 1.0 / np.sum(w * w) < 0.5 * n:
+            cs = np.cumsum(w)
+            cs[-1] = 1.0
+            X = X[np.searchsorted(cs, (rng.random() + np.arange(n)) / n)]
+            logw = np.zeros(n)
+        else:
+            logw = np.log(w)
+    return out
+
+
+@pytest.mark.parametrize("run", [124, 7])  # 124: the first P_theta = 10 run (seed 0) that PI + EKF loses
+def test_gsf_posterior_matches_a_particle_filter(run, drive):
+    """While the angle is ambiguous (first 100 samples, P_theta = 10) the Gaussian sum's posterior mass near
+    the true angle and its mean angle agree with a 100,000-particle bootstrap filter on the same data."""
+    co = coeffs(drive)
+    Xr = np.random.default_rng(0).normal(size=(5, 4))
+    np.testing.assert_allclose(_g_numpy(co, Xr, [3.0, -2.0]), [g(co, x, np.array([3.0, -2.0])) for x in Xr])
+    steps = 100
+    d = simulate("seed-ptheta-10", estimator="gsf", seed=0, run=run, horizon_s=(steps + 1) * co.dt).data
+    y = np.column_stack([d["y_alpha"], d["y_beta"]])
+    u = np.column_stack([d["u_alpha"], d["u_beta"]])
+    particles = _particle_posteriors(y, u, steps, 100_000, drive, np.random.default_rng(1))
+    p = gsf_make_params(drive)
+    sc = get_scenario("seed-ptheta-10")
+    xh, Ph = np.empty(4), np.empty((4, 4))
+    ws = gsf_init(p, sc.x0, sc.P0, y[0], xh, Ph)
+    for k in range(1, steps + 1):
+        gsf_step(p, xh, Ph, ws, u[k - 1], y[k])
+        if k not in (10, 25, 50, 100):
+            continue
+        X, w = particles[k - 1]
+        near_pf = w[np.abs(wrap(X[:, 3] - d["theta"][k])) < np.pi / 2].sum()
+        Xg, Pg, wg, alive = ws[0], ws[1], ws[2], ws[3]
+        e, s = wrap(Xg[alive, 3] - d["theta"][k]), np.sqrt(Pg[alive, 3, 3])
+        near_gsf = np.sum(wg[alive] * (stats.norm.cdf((np.pi / 2 - e) / s) - stats.norm.cdf((-np.pi / 2 - e) / s)))
+        assert abs(near_gsf - near_pf) < 0.05, (k, near_gsf, near_pf)
+        mean_pf = np.angle(np.sum(w * np.exp(1j * X[:, 3])))
+        assert abs(wrap(xh[3] - mean_pf)) < 0.1, (k, xh[3], mean_pf)
