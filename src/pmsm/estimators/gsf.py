@@ -12,13 +12,14 @@ approximations", IEEE TAC 1972) represents the multimodal belief by ``M`` compon
 so that an angle hypothesis whose predicted back-EMF disagrees with the currents loses weight, while the
 mixture's covariance stays large as long as hypotheses of different angle keep weight.
 
-Prior split. ``N(x0, P0)`` is split along the angle into components ``theta_k = mu + Delta k`` on a grid
-(``M`` points covering the circle when ``6 sigma >= 2 pi``, else ``mu +- 3 sigma``), each of angle variance
-``sigma_c^2 = min((Delta / 2)^2, sigma^2 / 2)``, weighted by the wrapped normal density of
-``N(mu, sigma^2 - sigma_c^2)`` at ``theta_k``: a grid over that density convolved with the component's own
-spread reproduces ``N(mu, sigma^2)``. (A grid on ``mu +- 3 sigma`` is stretched so that its variance is
-``sigma^2 - sigma_c^2`` exactly: the mixture then has the prior's mean and covariance.) The other states
-take their conditional mean and covariance given the component angle (linear-Gaussian regression on ``P0[:, theta]``).
+Prior split. ``N(x0, P0)`` is split along the angle into ``M`` components at
+``theta_k = mu + Delta (k - (M - 1) / 2)``, spaced ``Delta`` to cover the circle when ``6 sigma >= 2 pi``
+and ``mu +- 3 sigma`` otherwise, each of angle variance ``sigma_c^2 = min((Delta / 2)^2, sigma^2 / 2)`` and
+weighted by the wrapped normal density of ``N(mu, sigma^2 - sigma_c^2)`` at ``theta_k``: a grid over that
+density convolved with the component's own spread reproduces ``N(mu, sigma^2)``. (A grid on
+``mu +- 3 sigma`` is stretched so that its variance is ``sigma^2 - sigma_c^2`` exactly: the mixture then has
+the prior's mean and covariance.) The other states take their conditional mean and covariance given the
+component angle (linear-Gaussian regression on ``P0[:, theta]``).
 
 A prior whose angle std is at most ``split_sigma`` (0.25 rad) is not split: one EKF linearises well over
 it, and components closer than their own spread would only cost time (the filter is then the EKF, bit for
