@@ -6,6 +6,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pmsm.report import replace_block, results_table
@@ -83,3 +84,20 @@ def test_study_paired_tests_follow_from_the_stored_runs():
         assert (mc["only_a"], mc["only_b"]) == (t["wd_only_a"], t["wd_only_b"])
         assert mc["p_value"] == pytest.approx(t["wd_p_value"], rel=1e-12)
         assert dl["mean"] == pytest.approx(t["dloss_mean"], rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("controller", "estimator"), [("pi", "ekf"), ("pi", "gsf"), ("cautious", "gsf"), ("dual", "gsf")]
+)
+def test_stored_study_runs_are_reproduced_by_the_current_code(controller, estimator):
+    """The stored per-run outcomes are what today's code computes (runs 0, 1 and 124, the first mirror run)."""
+    import pyarrow.parquet as pq
+
+    from pmsm.simulation import run_study
+
+    t = pq.read_table(ROOT / "docs/results/study_runs" / f"seed-ptheta-10__{controller}__{estimator}.parquet")
+    stored = {k: t[k].to_numpy() for k in t.column_names}
+    for first, runs in ((0, 2), (124, 1)):
+        res = run_study("seed-ptheta-10", controller=controller, estimator=estimator, runs=runs, first_run=first)
+        for k in ("loss", "wrong_direction"):
+            np.testing.assert_array_equal(res.per_run[k], stored[k][first : first + runs], err_msg=k)
