@@ -10,7 +10,7 @@ Two measurements, both on the study seed's common random numbers:
 
 Writes docs/results/hyperstate.json and the ``hyperstate`` blocks of docs/hyperstate.md.
 
-    python examples/hyperstate_study.py [--runs 2000] [--traj 20]
+    python examples/hyperstate_study.py [--runs 2000] [--traj 20] [--estimator ekf|gsf]
 """
 
 from __future__ import annotations
@@ -40,18 +40,18 @@ def reduce_cov(P: np.ndarray, keep_p34: bool) -> np.ndarray:
     return H
 
 
-def decisions(scenario: str, runs: int, seed: int, horizon_s: float) -> dict[str, float]:
+def decisions(scenario: str, runs: int, seed: int, horizon_s: float, estimator: str) -> dict[str, float]:
     dual = CONTROLLERS["dual"]
     cp = dual.make_params(DriveConfig())
     replay = replay_kernel(dual)
     num = {"full": 0.0, "h": 0.0, "h34": 0.0}
     den = 0.0
     for run in range(runs):
-        tr = simulate(scenario, controller="dual", seed=seed, run=run, horizon_s=horizon_s)
+        tr = simulate(scenario, controller="dual", estimator=estimator, seed=seed, run=run, horizon_s=horizon_s)
         d = tr.data
         y = np.column_stack([d["y_alpha"], d["y_beta"]])
         u = np.column_stack([d["u_alpha"], d["u_beta"]])
-        xh, Ph, _ = estimate_offline(y, u, scenario=scenario)
+        xh, Ph, _ = estimate_offline(y, u, estimator=estimator, scenario=scenario)
         u_rec = u[:-1]
         den += float(np.sum(u_rec**2))
         for key, P in (("full", Ph), ("h", reduce_cov(Ph, False)), ("h34", reduce_cov(Ph, True))):
@@ -66,11 +66,15 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=2000)
     ap.add_argument("--traj", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--estimator", default="ekf", help="ekf writes the hyperstate-* blocks, others -<name>")
     ap.add_argument("--root", type=Path, default=Path("."))
     args = ap.parse_args()
+    suffix = "" if args.estimator == "ekf" else f"-{args.estimator}"
     loop_rows, dec_rows = [], []
     for sc in ("seed-ptheta-1", "seed-ptheta-10"):
-        res = {v: run_study(sc, controller=v, runs=args.runs, seed=args.seed) for v in VARIANTS}
+        res = {
+            v: run_study(sc, controller=v, estimator=args.estimator, runs=args.runs, seed=args.seed) for v in VARIANTS
+        }
         ref = res["dual"].per_run
         for v in VARIANTS:
             pr, s = res[v].per_run, res[v].summary
@@ -88,10 +92,10 @@ def main() -> None:
                 row["mcnemar"] = mcnemar_exact(pr["wrong_direction"] == 1, ref["wrong_direction"] == 1)
             loop_rows.append(row)
             print(row, flush=True)
-        dec = {"scenario": sc, "trajectories": args.traj, **decisions(sc, args.traj, args.seed, 2.0)}
+        dec = {"scenario": sc, "trajectories": args.traj, **decisions(sc, args.traj, args.seed, 2.0, args.estimator)}
         dec_rows.append(dec)
         print(dec, flush=True)
-    (args.root / "docs/results/hyperstate.json").write_text(
+    (args.root / f"docs/results/hyperstate{suffix}.json").write_text(
         json.dumps({"closed_loop": loop_rows, "decisions": dec_rows}, indent=1)
     )
     lines = [
@@ -111,7 +115,7 @@ def main() -> None:
             f"| {r['scenario']} | {sees[r['controller']]} | {r['runs']} | {r['loss_mean']:.4g} ± "
             f"{r['loss_sem']:.2g} | {r['loss_median']:.4g} | {r['wrong_direction']} | {diff} | {p} |"
         )
-    replace_block(args.root / "docs/hyperstate.md", "hyperstate-loop", "\n".join(lines))
+    replace_block(args.root / "docs/hyperstate.md", f"hyperstate-loop{suffix}", "\n".join(lines))
     lines = [
         "| scenario | trajectories | replay with full P (check) | without P34 and current moments | with P34 |",
         "|---|---|---|---|---|",
@@ -121,7 +125,7 @@ def main() -> None:
             f"| {d['scenario']} | {d['trajectories']} | {d['rel_rms_du_full']:.2g} | "
             f"{d['rel_rms_du_h']:.3g} | {d['rel_rms_du_h34']:.3g} |"
         )
-    replace_block(args.root / "docs/hyperstate.md", "hyperstate-decisions", "\n".join(lines))
+    replace_block(args.root / "docs/hyperstate.md", f"hyperstate-decisions{suffix}", "\n".join(lines))
 
 
 if __name__ == "__main__":

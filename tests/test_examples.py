@@ -62,8 +62,15 @@ def test_controller_study(root, monkeypatch, capsys):
     assert json.loads((root / "docs/results/study.json").read_text())["records"] == study["records"]
 
 
-def test_hyperstate_study(root, monkeypatch, capsys):
-    run_example("hyperstate_study.py", "--runs", "3", "--traj", "1", "--root", str(root), monkeypatch=monkeypatch)
-    data = json.loads((root / "docs/results/hyperstate.json").read_text())
+@pytest.mark.parametrize("estimator", ["ekf", "gsf"])
+def test_hyperstate_study(root, monkeypatch, capsys, estimator):
+    argv = ("--runs", "3", "--traj", "1", "--estimator", estimator, "--root", str(root))
+    run_example("hyperstate_study.py", *argv, monkeypatch=monkeypatch)
+    suffix = "" if estimator == "ekf" else "-gsf"
+    data = json.loads((root / f"docs/results/hyperstate{suffix}.json").read_text())
     assert [d["rel_rms_du_full"] for d in data["decisions"]] == [0.0, 0.0]  # the replay reproduces the loop
-    assert "| seed-ptheta-10 | x_hat, P33, P44 | 3 |" in (root / "docs/hyperstate.md").read_text()
+    text = (root / "docs/hyperstate.md").read_text()
+    block = text[
+        text.index(f"<!-- hyperstate-loop{suffix}:begin -->") : text.index(f"<!-- hyperstate-loop{suffix}:end -->")
+    ]
+    assert "| seed-ptheta-10 | x_hat, P33, P44 | 3 |" in block
