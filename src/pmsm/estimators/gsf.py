@@ -60,7 +60,6 @@ import numpy as np
 from pmsm.estimators.ekf import EKFParams, ekf_predict, ekf_update
 from pmsm.estimators.ekf import make_params as ekf_make_params
 from pmsm.jit import kernel
-from pmsm.linalg import inv2
 from pmsm.params import DriveConfig
 from pmsm.plugins import Estimator
 from pmsm.transforms import wrap_angle
@@ -257,7 +256,7 @@ def gsf_step(p: GSFParams, xh, Ph, ws, u, y) -> float:
         xk = X[k]
         Pk = P[k]
         ekf_predict(p.ekf, xk, Pk, scratch, u)
-        _, _, _, _, det = inv2(Pk[0, 0] + R[0, 0], Pk[0, 1] + R[0, 1], Pk[1, 0] + R[1, 0], Pk[1, 1] + R[1, 1])
+        det = (Pk[0, 0] + R[0, 0]) * (Pk[1, 1] + R[1, 1]) - (Pk[0, 1] + R[0, 1]) * (Pk[1, 0] + R[1, 0])  # |S|
         nis = ekf_update(p.ekf, xk, Pk, scratch, y)
         nis_mean += w[k] * nis
         loglik[k] = math.log(w[k]) - 0.5 * (nis + math.log(det))
