@@ -36,6 +36,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=16000)
     ap.add_argument("--controllers", default="pi,oracle")
     ap.add_argument("--estimators", default="ekf,gsf", help="estimators to time the controllers with")
+    ap.add_argument(
+        "--early", default="gsf", help="estimators also timed over the first 400 steps (all GSF components alive)"
+    )
     ap.add_argument("--update-readme", action="store_true")
     args = ap.parse_args()
     single = bench_single("pi", args.steps)
@@ -52,6 +55,13 @@ def main() -> None:
             sps = bench_single(c, args.steps, estimator=e)
             rows.append(
                 f"| controller `{c}` + `{e}`, single trajectory | {sps / 1e6:.3f} M steps/s "
+                f"({1e6 / sps:.2f} us per closed-loop step) |"
+            )
+    for e in [e for e in args.early.split(",") if e]:
+        for c in [c for c in args.controllers.split(",") if c]:
+            sps = bench_single(c, 400, estimator=e, trajectories=64)
+            rows.append(
+                f"| controller `{c}` + `{e}`, first 400 steps only | {sps / 1e6:.3f} M steps/s "
                 f"({1e6 / sps:.2f} us per closed-loop step) |"
             )
     text = "\n".join(rows) + f"\n\nMachine: {machine()}."
