@@ -101,3 +101,40 @@ def test_stored_study_runs_are_reproduced_by_the_current_code(controller, estima
         res = run_study("seed-ptheta-10", controller=controller, estimator=estimator, runs=runs, first_run=first)
         for k in ("loss", "wrong_direction"):
             np.testing.assert_array_equal(res.per_run[k], stored[k][first : first + runs], err_msg=k)
+
+
+def test_study_reading_quotes_the_stored_figures():
+    """The prose under the study tables is written by hand; every figure it quotes must match the data."""
+    study = json.loads((ROOT / "docs/results/study.json").read_text())
+    text = _block(README.read_text(), "study-reading")
+    rec = {(r["scenario"], r["controller"], r["estimator"]): r for r in study["records"]}
+    pair = {(t["scenario"], t["controller"], t["estimator"], t["reference"]): t for t in study["paired"]}
+    hard, mid, easy = "seed-ptheta-10", "seed-ptheta-1", "seed-ptheta-0.01"
+
+    def wrong(c):
+        return rec[(hard, c, "ekf")]["wrong_direction"]
+
+    def loss(sc, c, e):
+        return round(rec[(sc, c, e)]["loss_mean"])
+
+    def diff(sc, c, ref, digits=1):
+        t = pair[(sc, c, "gsf", ref)]
+        return (round(t["dloss_mean"], digits), round(t["dloss_ci_low"], digits), round(t["dloss_ci_high"], digits))
+
+    assert f"PI {wrong('pi')} of 10,000 runs, cautious {wrong('cautious')}, dual {wrong('dual')}" in text
+    assert f"CE-LQG {wrong('lqg')}" in text
+    assert f"mean loss {loss(hard, 'cautious', 'ekf')} against {loss(hard, 'pi', 'ekf')}" in text
+    assert (
+        f"`P_theta = 10` ({loss(hard, 'pi', 'gsf')})" in text and f"easy scenario's ({loss(easy, 'pi', 'ekf')})" in text
+    )
+    assert all(rec[(hard, c, "gsf")]["wrong_direction"] == 0 for c in ("pi", "lqg", "cautious", "dual", "oracle"))
+    c_ekf, d_ekf = diff(hard, "cautious", "pi/ekf", 0), diff(hard, "dual", "pi/ekf", 0)
+    assert f"mean losses {-c_ekf[0]:.0f} and {-d_ekf[0]:.0f} lower" in text
+    assert f"[{c_ekf[1]:.0f}, {c_ekf[2]:.0f}] and\n[{d_ekf[1]:.0f}, {d_ekf[2]:.0f}]" in text
+    d, c, g = diff(hard, "dual", "pi/gsf"), diff(hard, "cautious", "pi/gsf"), diff(hard, "lqg", "pi/gsf", 0)
+    assert f"dual costs {d[0]} more\n([{d[1]}, {d[2]}]" in text
+    assert f"cautious {c[0]} more ([{c[1]}, {c[2]}]" in text and f"CE-LQG {g[0]:.0f} more" in text
+    m = diff(mid, "dual", "pi/gsf")
+    assert f"{m[0]} [{m[1]}, {m[2]}]" in text and m[1] < 0 < m[2]
+    assert f"{diff(easy, 'cautious', 'pi/gsf')[0]} more already" in text
+    assert f"McNemar p = {pair[(hard, 'cautious', 'gsf', 'pi/ekf')]['wd_p_value']:.0e}" in text
