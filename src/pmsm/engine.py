@@ -39,6 +39,7 @@ from pmsm.sensor import measure, measure_ideal
 from pmsm.transforms import wrap_angle
 
 __all__ = [
+    "BLOCK",
     "LOCK_ANGLE",
     "LOCK_MIN_S",
     "LOCK_START_S",
@@ -95,6 +96,8 @@ class LoopSpec(NamedTuple):
 class Kernels(NamedTuple):
     run_one: object  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out_metrics, traj, record)
     run_batch: object  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out_metrics)
+    # the block kernel (pmsm.blocks), None where a plug-in of the loop has no block form:
+    run_blocks: object = None  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out)
 
 
 def kernels(spec: LoopSpec) -> Kernels:
@@ -105,6 +108,7 @@ def kernels(spec: LoopSpec) -> Kernels:
     """
     p, e, c, ideal = spec
     key = (p.step, p.n_noise, e.init, e.step, e.aux, e.nees_start, e.covariance, c.init, c.step, ideal)
+    key += (p.block_step, e.block_init, e.block_step, c.block_init, c.block_step)
     if key not in _KERNELS:
         _KERNELS[key] = _compile(spec)
     return _KERNELS[key]
@@ -252,11 +256,18 @@ def _compile(spec: LoopSpec) -> Kernels:
             cw = np.zeros(cw_size)
             run_one(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[k], cw, out[k], no_traj, False)
 
-    return Kernels(run_one, run_batch)
+    from pmsm.blocks import compile_blocks, has_block_form  # pmsm.blocks imports this module's constants
+
+    return Kernels(run_one, run_batch, compile_blocks(spec) if has_block_form(spec) else None)
 
 
 def default_threads() -> int:
     return max(1, int(numba.config.NUMBA_NUM_THREADS))
+
+
+#: Runs per block of the block kernel (pmsm.blocks): enough independent runs to keep a core busy, few
+#: enough that a block's state stays in the L1 cache (benchmarks/closed_loop.py --block-sizes).
+BLOCK = 32
 
 
 def run_parallel(
@@ -266,21 +277,27 @@ def run_parallel(
     args_after_runs: tuple,
     out: np.ndarray,
     threads: int | None = None,
+    block: int = BLOCK,
 ) -> None:
-    """Run ``k.run_batch`` over ``runs`` split into contiguous slices, one per thread.
+    """Run ``runs`` split into contiguous slices, one per thread: in blocks of ``block`` runs where the loop
+    has a block kernel and ``block > 1``, else one run after another (``k.run_batch``).
 
-    Each run writes only its own row of ``out``, and its noise depends only on ``(seed, run)``, so the
-    split changes nothing in the results.
+    Each run writes only its own row of ``out``, and its noise depends only on ``(seed, run)``, so neither
+    the split nor the block size changes anything in the results.
     """
     n = runs.shape[0]
     threads = min(threads or default_threads(), n)
+    if k.run_blocks is not None and block > 1:
+        fn, extra = k.run_blocks, (*args_after_runs, int(block))
+    else:
+        fn, extra = k.run_batch, args_after_runs
     if threads <= 1:
-        k.run_batch(*args_before_runs, runs, *args_after_runs, out)
+        fn(*args_before_runs, runs, *extra, out)
         return
     bounds = np.linspace(0, n, threads + 1).astype(int)
     with ThreadPoolExecutor(max_workers=threads) as pool:
         futures = [
-            pool.submit(k.run_batch, *args_before_runs, runs[lo:hi], *args_after_runs, out[lo:hi])
+            pool.submit(fn, *args_before_runs, runs[lo:hi], *extra, out[lo:hi])
             for lo, hi in itertools.pairwise(bounds)
             if hi > lo
         ]

@@ -17,22 +17,26 @@ import numpy as np
 from pmsm.jit import inline_kernel
 from pmsm.params import Coeffs
 
-__all__ = ["ActuatorParams", "dead_time_error", "saturate"]
+__all__ = ["ActuatorParams", "dead_time_error", "limit", "saturate"]
+
+
+@inline_kernel
+def limit(co: Coeffs, u_alpha: float, u_beta: float) -> tuple[float, float]:
+    """The voltage limit on scalars: the box clips each axis, the circle keeps the direction of ``u``."""
+    m = co.u_max
+    if co.limit_box != 0.0:
+        return min(max(u_alpha, -m), m), min(max(u_beta, -m), m)
+    r2 = u_alpha * u_alpha + u_beta * u_beta
+    if r2 > m * m:
+        f = m / math.sqrt(r2)
+        return u_alpha * f, u_beta * f
+    return u_alpha, u_beta
 
 
 @inline_kernel
 def saturate(co: Coeffs, u: np.ndarray) -> None:
-    """Project ``u`` (2,) onto the voltage limit, in place. A circle keeps the direction of ``u``."""
-    m = co.u_max
-    if co.limit_box != 0.0:
-        u[0] = min(max(u[0], -m), m)
-        u[1] = min(max(u[1], -m), m)
-    else:
-        r2 = u[0] * u[0] + u[1] * u[1]
-        if r2 > m * m:
-            f = m / math.sqrt(r2)
-            u[0] *= f
-            u[1] *= f
+    """Project ``u`` (2,) onto the voltage limit, in place (:func:`limit`)."""
+    u[0], u[1] = limit(co, u[0], u[1])
 
 
 class ActuatorParams(NamedTuple):

@@ -32,6 +32,7 @@ __all__ = [
     "THETA",
     "g",
     "g_dq",
+    "g_sc",
     "input_matrix",
     "jacobian_A",
     "reduced_A",
@@ -47,14 +48,24 @@ STATE_NAMES = ("i_alpha", "i_beta", "omega", "theta")
 
 
 @inline_kernel
+def g_sc(
+    co: Coeffs, i_a: float, i_b: float, w: float, th: float, s: float, c: float, u_a: float, u_b: float, T_L: float
+) -> tuple[float, float, float, float]:
+    """Model (3) on scalars, with ``s, c`` the sine and cosine of ``th`` (computed once by the caller)."""
+    return (
+        co.a * i_a + co.b * w * s + co.c * u_a,
+        co.a * i_b - co.b * w * c + co.c * u_b,
+        co.d * w + co.e * (i_b * c - i_a * s) - co.load * T_L,
+        th + co.dt * w,
+    )
+
+
+@inline_kernel
 def g_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: float, out: np.ndarray) -> None:
     """Model (3): ``out = g(x, u)`` (``out`` may not alias ``x``)."""
     s = math.sin(x[3])
     c = math.cos(x[3])
-    out[0] = co.a * x[0] + co.b * x[2] * s + co.c * u_alpha
-    out[1] = co.a * x[1] - co.b * x[2] * c + co.c * u_beta
-    out[2] = co.d * x[2] + co.e * (x[1] * c - x[0] * s) - co.load * T_L
-    out[3] = x[3] + co.dt * x[2]
+    out[0], out[1], out[2], out[3] = g_sc(co, x[0], x[1], x[2], x[3], s, c, u_alpha, u_beta, T_L)
 
 
 @kernel

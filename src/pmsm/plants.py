@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pmsm.jit import inline_kernel, kernel
-from pmsm.model import g_dq_into, g_into
+from pmsm.model import g_dq_into, g_into, g_sc
 from pmsm.params import Coeffs, DriveConfig, coeffs, psd_factor
 from pmsm.plugins import Plant
 from pmsm.registry import PLANTS  # plants are registered there, so that their names load without numba
@@ -61,6 +61,22 @@ def _add_process_noise(F, z, x_next) -> None:
 def euler_ab_step(p: PlantParams, x, u, T_L, z, x_next) -> None:
     g_into(p.co, x, u[0], u[1], T_L, x_next)
     _add_process_noise(p.F_Q, z, x_next)
+
+
+@kernel
+def euler_ab_block_step(p: PlantParams, X, U, T_L, Z, Xn) -> None:
+    """Block form of :func:`euler_ab_step`, run by run."""
+    co = p.co
+    F = p.F_Q
+    for b in range(X.shape[1]):
+        th = X[3, b]
+        n = g_sc(co, X[0, b], X[1, b], X[2, b], th, math.sin(th), math.cos(th), U[0, b], U[1, b], T_L)
+        z0 = Z[0, b]
+        z1 = Z[1, b]
+        z2 = Z[2, b]
+        z3 = Z[3, b]
+        for i in range(4):
+            Xn[i, b] = n[i] + (F[i, 0] * z0 + F[i, 1] * z1 + F[i, 2] * z2 + F[i, 3] * z3)
 
 
 @kernel
@@ -145,7 +161,11 @@ def continuous_step(p: ContinuousParams, x, u, T_L, z, x_next) -> None:
 
 
 EULER_AB = Plant(
-    "euler-ab", "the seed's Euler alpha-beta model (3) with N(0, Q) process noise", euler_ab_step, make_params
+    "euler-ab",
+    "the seed's Euler alpha-beta model (3) with N(0, Q) process noise",
+    euler_ab_step,
+    make_params,
+    block_step=euler_ab_block_step,
 )
 SALIENT_DQ = Plant(
     "salient-dq", "salient d-q model of section 1.1 (Ld, Lq) with N(0, Q) process noise", salient_dq_step, make_params

@@ -26,6 +26,18 @@ Contracts::
     Controller.init(cp, ws)
     Controller.step(cp, ws, xh, Ph, x, ref, t, u)  # writes u_t; ref[k] = omega_bar_k for k = 0..N (read
                                                 # ref[min(t + k, N)] for a preview); x is for oracles only
+
+Block forms (optional; :mod:`pmsm.blocks`). The same steps for a block of B runs at once, every signal laid
+out ``[component, run]``: ``X`` (4, B), ``U`` (2, B), ``Z`` (n_noise, B), ``XH`` (4, B), ``PH`` (4, 4, B). A
+block step must do, run by run, exactly the arithmetic of the single step (tests/test_blocks.py checks every
+registered plug-in that has one, bit for bit); a loop whose plug-ins all have one runs in blocks::
+
+    Plant.block_step(pp, X, U, T_L, Z, X_next)
+    Estimator.block_init(ep, x0, P0, Y0, XH, PH, streams) -> W  # streams (B,) uint64: each run's ESTIMATOR
+                                                # stream state; W: the block's work (scratch), any tuple
+    Estimator.block_step(ep, XH, PH, W, U, Y, NIS)  # NIS (B,) written
+    Controller.block_init(cp, CW) -> W          # CW (work_size, B): the runs' controller states (zeroed)
+    Controller.block_step(cp, CW, W, XH, PH, X, ref, t, U)
 """
 
 from __future__ import annotations
@@ -60,6 +72,7 @@ class Plant:
     make_params: Callable[..., tuple]  # (plant config, **options) -> params
     n_noise: int = 6
     options: tuple[str, ...] = ()  # keyword options of make_params, set by the scenario's truth
+    block_step: Any = None  # the block form of ``step`` (None: the plant runs on the per-run path only)
 
 
 @dataclass(frozen=True)
@@ -73,6 +86,8 @@ class Estimator:
     options: tuple[str, ...] = ()  # keyword options of make_params
     aux: Any = no_aux  # (ep, ws, out) -> None: fills AUX (called only when a trajectory is recorded)
     covariance: bool = True  # False: Ph is a stated fixed covariance, not a belief (NEES reported as NaN)
+    block_init: Any = None  # the block forms of init and step (None: per-run path only)
+    block_step: Any = None
 
 
 @dataclass(frozen=True)
@@ -84,3 +99,5 @@ class Controller:
     make_params: Callable[..., tuple]  # (config, **options) -> params; raises ValueError on bad options
     work_size: Callable[[tuple], int] = lambda params: 1
     options: tuple[str, ...] = ()
+    block_init: Any = None  # the block forms of init and step (None: per-run path only)
+    block_step: Any = None

@@ -16,7 +16,7 @@ import numpy as np
 from pmsm.jit import inline_kernel
 from pmsm.params import DriveConfig, psd_factor
 
-__all__ = ["SensorParams", "measure", "measure_ideal", "sensor_params"]
+__all__ = ["SensorParams", "ideal_reading", "measure", "measure_ideal", "reading", "sensor_params"]
 
 
 class SensorParams(NamedTuple):
@@ -40,20 +40,32 @@ def sensor_params(
 
 
 @inline_kernel
+def ideal_reading(sp: SensorParams, i_alpha: float, i_beta: float, z0: float, z1: float) -> tuple[float, float]:
+    """Model (4)'s sensor on scalars: the reading of the currents with two standard normals ``z0, z1``."""
+    F = sp.F_R
+    return i_alpha + F[0, 0] * z0 + F[0, 1] * z1, i_beta + F[1, 0] * z0 + F[1, 1] * z1
+
+
+@inline_kernel
+def reading(sp: SensorParams, i_alpha: float, i_beta: float, z0: float, z1: float) -> tuple[float, float]:
+    """The sensor with its gain, offset and quantization, on scalars."""
+    F = sp.F_R
+    y0 = sp.gain[0] * i_alpha + sp.offset[0] + F[0, 0] * z0 + F[0, 1] * z1
+    y1 = sp.gain[1] * i_beta + sp.offset[1] + F[1, 0] * z0 + F[1, 1] * z1
+    if sp.step > 0.0:
+        y0 = sp.step * math.floor(y0 / sp.step + 0.5)
+        y1 = sp.step * math.floor(y1 / sp.step + 0.5)
+    return y0, y1
+
+
+@inline_kernel
 def measure_ideal(sp: SensorParams, x, z2, y) -> None:
     """Model (4)'s sensor: ``y`` from the true currents ``x[:2]`` and two standard normals ``z2``."""
-    F = sp.F_R
-    y[0] = x[0] + F[0, 0] * z2[0] + F[0, 1] * z2[1]
-    y[1] = x[1] + F[1, 0] * z2[0] + F[1, 1] * z2[1]
+    y[0], y[1] = ideal_reading(sp, x[0], x[1], z2[0], z2[1])
 
 
 @inline_kernel
 def measure(sp: SensorParams, x, z2, y) -> None:
     """The sensor with its gain, offset and quantization (the engine compiles :func:`measure_ideal` for an
     ideal sensor: the branch alone cost 10% of a closed-loop step)."""
-    F = sp.F_R
-    y[0] = sp.gain[0] * x[0] + sp.offset[0] + F[0, 0] * z2[0] + F[0, 1] * z2[1]
-    y[1] = sp.gain[1] * x[1] + sp.offset[1] + F[1, 0] * z2[0] + F[1, 1] * z2[1]
-    if sp.step > 0.0:
-        y[0] = sp.step * math.floor(y[0] / sp.step + 0.5)
-        y[1] = sp.step * math.floor(y[1] / sp.step + 0.5)
+    y[0], y[1] = reading(sp, x[0], x[1], z2[0], z2[1])

@@ -17,7 +17,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from pmsm.inverter import saturate
+import numpy as np
+
+from pmsm.inverter import limit
 from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Controller
@@ -43,27 +45,44 @@ def make_params(
 
 
 @inline_kernel
-def pi_law(p: PIParams, S, i_alpha: float, i_beta: float, omega: float, theta: float, omega_bar: float, u) -> None:
-    """One step of the cascade; ``S`` = [S_omega, S_d, S_q] are the running sums, updated in place."""
+def pi_law_sc(
+    p: PIParams,
+    S0: float,
+    S1: float,
+    S2: float,
+    i_alpha: float,
+    i_beta: float,
+    omega: float,
+    c: float,
+    s: float,
+    omega_bar: float,
+) -> tuple[float, float, float, float, float]:
+    """One step of the cascade on scalars (``c, s`` the cosine and sine of the angle): returns the updated
+    running sums ``S_omega, S_d, S_q`` and the limited ``u_alpha, u_beta``."""
     co = p.co
-    c = math.cos(theta)
-    s = math.sin(theta)
     i_d = c * i_alpha + s * i_beta
     i_q = -s * i_alpha + c * i_beta
     eps = omega_bar - omega
-    S[0] += eps
-    i_q_ref = p.Pi * eps + p.Ii * S[0]
+    S0 += eps
+    i_q_ref = p.Pi * eps + p.Ii * S0
     eps_d = -i_d
-    S[1] += eps_d
-    u_d = p.Pu * eps_d + p.Iu * S[1]
+    S1 += eps_d
+    u_d = p.Pu * eps_d + p.Iu * S1
     eps_q = i_q_ref - i_q
-    S[2] += eps_q
-    u_q = p.Pu * eps_q + p.Iu * S[2]
+    S2 += eps_q
+    u_q = p.Pu * eps_q + p.Iu * S2
     u_d -= omega * co.Lq * i_q_ref
     u_q += omega * co.Psi_pm
-    u[0] = c * u_d - s * u_q
-    u[1] = s * u_d + c * u_q
-    saturate(co, u)
+    u_a, u_b = limit(co, c * u_d - s * u_q, s * u_d + c * u_q)
+    return S0, S1, S2, u_a, u_b
+
+
+@inline_kernel
+def pi_law(p: PIParams, S, i_alpha: float, i_beta: float, omega: float, theta: float, omega_bar: float, u) -> None:
+    """One step of the cascade; ``S`` = [S_omega, S_d, S_q] are the running sums, updated in place."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    S[0], S[1], S[2], u[0], u[1] = pi_law_sc(p, S[0], S[1], S[2], i_alpha, i_beta, omega, c, s, omega_bar)
 
 
 @kernel
@@ -81,6 +100,38 @@ def oracle_step(p: PIParams, ws, xh, Ph, x, ref, t, u) -> None:
     pi_law(p, ws, x[0], x[1], x[2], x[3], ref[t], u)
 
 
+@kernel
+def pi_block_init(p: PIParams, CW):
+    """Block form of :func:`pi_init`: the running sums ``CW[:3]`` zeroed; scratch for the angle's cosine and
+    sine (B,)."""
+    CW[:3] = 0.0
+    B = CW.shape[1]
+    return np.empty(B), np.empty(B)
+
+
+@inline_kernel
+def _pi_block(p: PIParams, CW, W, Xs, omega_bar: float, U) -> None:
+    C, S = W
+    B = CW.shape[1]
+    for b in range(B):
+        C[b] = math.cos(Xs[3, b])
+        S[b] = math.sin(Xs[3, b])
+    for b in range(B):
+        CW[0, b], CW[1, b], CW[2, b], U[0, b], U[1, b] = pi_law_sc(
+            p, CW[0, b], CW[1, b], CW[2, b], Xs[0, b], Xs[1, b], Xs[2, b], C[b], S[b], omega_bar
+        )
+
+
+@kernel
+def pi_block_step(p: PIParams, CW, W, XH, PH, X, ref, t, U) -> None:
+    _pi_block(p, CW, W, XH, ref[t], U)
+
+
+@kernel
+def oracle_block_step(p: PIParams, CW, W, XH, PH, X, ref, t, U) -> None:
+    _pi_block(p, CW, W, X, ref[t], U)
+
+
 _OPTIONS = ("Pi", "Ii", "Pu", "Iu")
 PI = Controller(
     "pi",
@@ -90,6 +141,8 @@ PI = Controller(
     make_params,
     lambda params: 3,
     _OPTIONS,
+    pi_block_init,
+    pi_block_step,
 )
 ORACLE = Controller(
     "oracle",
@@ -99,4 +152,6 @@ ORACLE = Controller(
     make_params,
     lambda params: 3,
     _OPTIONS,
+    pi_block_init,
+    oracle_block_step,
 )

@@ -19,7 +19,7 @@ import numpy as np
 
 from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import inv2, symmetrize
-from pmsm.model import g_into
+from pmsm.model import g_into, g_sc
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Estimator
 from pmsm.transforms import wrap_angle
@@ -55,20 +55,27 @@ def ekf_init(p: EKFParams, x0, P0, y0, xh, Ph, st):
 
 
 @inline_kernel
-def jacobian_terms(co: Coeffs, x) -> tuple[float, float, float, float, float, float, float]:
-    """The state-dependent entries of ``A = dg/dx`` at ``x`` (section 1.2; :func:`pmsm.model.jacobian_A_into`):
-    ``(A02, A03, A12, A13, A20, A21, A23)``; the others are ``a``, ``d``, ``dt``, 1 and 0."""
-    s = math.sin(x[3])
-    c = math.cos(x[3])
+def jacobian_sc(
+    co: Coeffs, i_a: float, i_b: float, w: float, s: float, c: float
+) -> tuple[float, float, float, float, float, float, float]:
+    """The state-dependent entries of ``A = dg/dx`` (section 1.2; :func:`pmsm.model.jacobian_A_into`) on
+    scalars, ``s, c`` the sine and cosine of the angle: ``(A02, A03, A12, A13, A20, A21, A23)``; the others
+    are ``a``, ``d``, ``dt``, 1 and 0."""
     return (
         co.b * s,
-        co.b * x[2] * c,
+        co.b * w * c,
         -co.b * c,
-        co.b * x[2] * s,
+        co.b * w * s,
         -co.e * s,
         co.e * c,
-        -co.e * (x[1] * s + x[0] * c),
+        -co.e * (i_b * s + i_a * c),
     )
+
+
+@inline_kernel
+def jacobian_terms(co: Coeffs, x) -> tuple[float, float, float, float, float, float, float]:
+    """:func:`jacobian_sc` at the state ``x``."""
+    return jacobian_sc(co, x[0], x[1], x[2], math.sin(x[3]), math.cos(x[3]))
 
 
 @inline_kernel
@@ -157,6 +164,90 @@ def ekf_step(p: EKFParams, xh, Ph, ws, u, y) -> float:
     return ekf_update(p, xh, Ph, ws, y)
 
 
+@kernel
+def ekf_block_init(p: EKFParams, x0, P0, Y0, XH, PH, streams):
+    """Block form of :func:`ekf_init`: every run starts at the prior; returns the block's scratch (the
+    angle's sine and cosine (B,), ``T`` (4, 4, B), ``K`` (4, 2, B))."""
+    B = XH.shape[1]
+    for b in range(B):
+        for i in range(4):
+            XH[i, b] = x0[i]
+            for j in range(4):
+                PH[i, j, b] = P0[i, j]
+        XH[3, b] = wrap_angle(XH[3, b])
+    return np.empty(B), np.empty(B), np.empty((4, 4, B)), np.empty((4, 2, B))
+
+
+@kernel
+def ekf_block_predict(p: EKFParams, XH, PH, W, U) -> None:
+    """Block form of :func:`ekf_predict` (the arithmetic of :func:`predict4`, run by run)."""
+    co = p.co
+    Q = p.Q
+    S, C, T, _ = W
+    B = XH.shape[1]
+    for b in range(B):
+        S[b] = math.sin(XH[3, b])
+        C[b] = math.cos(XH[3, b])
+    for b in range(B):
+        J = jacobian_sc(co, XH[0, b], XH[1, b], XH[2, b], S[b], C[b])
+        xp = g_sc(co, XH[0, b], XH[1, b], XH[2, b], XH[3, b], S[b], C[b], U[0, b], U[1, b], 0.0)
+        for j in range(4):
+            T[0, j, b], T[1, j, b], T[2, j, b], T[3, j, b] = apply_A(
+                co, J, PH[0, j, b], PH[1, j, b], PH[2, j, b], PH[3, j, b]
+            )
+        for i in range(4):
+            r0, r1, r2, r3 = apply_A(co, J, T[i, 0, b], T[i, 1, b], T[i, 2, b], T[i, 3, b])
+            PH[i, 0, b] = r0 + Q[i, 0]
+            PH[i, 1, b] = r1 + Q[i, 1]
+            PH[i, 2, b] = r2 + Q[i, 2]
+            PH[i, 3, b] = r3 + Q[i, 3]
+        for i in range(4):
+            for j in range(i + 1, 4):
+                v = 0.5 * (PH[i, j, b] + PH[j, i, b])
+                PH[i, j, b] = v
+                PH[j, i, b] = v
+        XH[0, b], XH[1, b], XH[2, b], XH[3, b] = xp
+
+
+@kernel
+def ekf_block_update(p: EKFParams, XH, PH, W, Y, NIS) -> None:
+    """Block form of :func:`ekf_update` for 4 states (the same Joseph-form arithmetic, run by run)."""
+    R = p.R
+    _, _, T, K = W
+    B = XH.shape[1]
+    for b in range(B):
+        s00, s01, s10, s11, _ = inv2(
+            PH[0, 0, b] + R[0, 0], PH[0, 1, b] + R[0, 1], PH[1, 0, b] + R[1, 0], PH[1, 1, b] + R[1, 1]
+        )
+        r0 = Y[0, b] - XH[0, b]
+        r1 = Y[1, b] - XH[1, b]
+        NIS[b] = r0 * (s00 * r0 + s01 * r1) + r1 * (s10 * r0 + s11 * r1)
+        for i in range(4):
+            k0 = PH[i, 0, b] * s00 + PH[i, 1, b] * s10
+            k1 = PH[i, 0, b] * s01 + PH[i, 1, b] * s11
+            XH[i, b] += k0 * r0 + k1 * r1
+            K[i, 0, b] = k0
+            K[i, 1, b] = k1
+        for i in range(4):
+            for j in range(4):
+                T[i, j, b] = PH[i, j, b] - K[i, 0, b] * PH[0, j, b] - K[i, 1, b] * PH[1, j, b]
+        for i in range(4):
+            a0 = K[i, 0, b] * R[0, 0] + K[i, 1, b] * R[1, 0]
+            a1 = K[i, 0, b] * R[0, 1] + K[i, 1, b] * R[1, 1]
+            for j in range(i, 4):
+                v = T[i, j, b] - T[i, 0, b] * K[j, 0, b] - T[i, 1, b] * K[j, 1, b] + a0 * K[j, 0, b] + a1 * K[j, 1, b]
+                PH[i, j, b] = v
+                PH[j, i, b] = v
+    for b in range(B):
+        XH[3, b] = wrap_angle(XH[3, b])
+
+
+@kernel
+def ekf_block_step(p: EKFParams, XH, PH, W, U, Y, NIS) -> None:
+    ekf_block_predict(p, XH, PH, W, U)
+    ekf_block_update(p, XH, PH, W, Y, NIS)
+
+
 EKF = Estimator(
     name="ekf",
     description="4-state EKF on [i_alpha, i_beta, omega, theta] (section 1.2), Joseph-form update",
@@ -164,4 +255,6 @@ EKF = Estimator(
     step=ekf_step,
     make_params=make_params,
     nees_start=0,
+    block_init=ekf_block_init,
+    block_step=ekf_block_step,
 )

@@ -1,0 +1,244 @@
+"""The block engine: a block of B Monte Carlo runs advanced together, one step of all of them at a time.
+
+The per-run batch kernel (:mod:`pmsm.engine`) advances one run through its whole horizon, then the next: each
+step waits on the one before (the filter's covariance recursion is a chain of dependent multiply-adds), so a
+core spends most of its cycles waiting and runs at a fraction of its arithmetic throughput. Here a block of
+runs is laid out structure-of-arrays, every signal indexed ``[component, run]`` (the covariance
+``[i, j, run]``), and each stage of the loop (controller, inverter, plant, sensor, estimator, metrics) is a
+loop over the block's runs: the runs are independent, so the core overlaps them and the compiler may pack
+neighbouring runs into vector registers.
+
+Bit for bit. Each run still executes exactly the arithmetic of the per-run path, in the same order (no
+fast-math, so neither vectorisation nor interleaving may reassociate): a block kernel is checked against the
+per-run kernel, run by run, for every plug-in that has one (tests/test_blocks.py), and results depend neither
+on the block size nor on the threads. A run that diverges is masked from then on (its metrics frozen at the
+step where the per-run path stops) while the block's other runs go on.
+
+What is not vectorised. The transcendental functions (``sin``, ``cos``, the ``log`` of the normal generator)
+are the C library's scalar calls, the same as in the per-run path, and the normals come from Marsaglia's polar
+method, a rejection loop per run: they are the floor of a block's cost (benchmarks/closed_loop.py).
+
+A plug-in runs in blocks when it provides its block form (:mod:`pmsm.plugins`); a combination where any
+plug-in lacks one runs on the per-run path, with the same results.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pmsm.engine import LOCK_ANGLE, LOCK_MIN_S, LOCK_START_S
+from pmsm.inverter import dead_time_error, limit
+from pmsm.jit import inline_kernel, kernel
+from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
+from pmsm.sensor import ideal_reading, reading
+from pmsm.transforms import wrap_angle
+
+__all__ = ["compile_blocks", "has_block_form"]
+
+
+def has_block_form(spec) -> bool:
+    """Whether every plug-in of the loop ``spec`` provides its block form."""
+    p, e, c, _ = spec
+    return p.block_step is not None and None not in (e.block_init, e.block_step, c.block_init, c.block_step)
+
+
+@inline_kernel
+def _nees_lane(PH, E, b: int, start: int, L, w) -> float:
+    """``e' P^-1 e`` of run ``b`` over ``[start:, start:]`` (:func:`pmsm.linalg.chol_solve_quad`'s LDL'
+    arithmetic, in the same order); NaN if that block is not positive definite. ``L`` (4, 4), ``w`` (4,):
+    scratch."""
+    ok = True
+    for j in range(start, 4):
+        dj = PH[j, j, b]
+        for k in range(start, j):
+            dj -= L[j, k] * L[j, k] * L[k, k]
+        ok = ok and dj > 0.0
+        L[j, j] = dj
+        inv = 1.0 / dj
+        for i in range(j + 1, 4):
+            s = PH[i, j, b]
+            for k in range(start, j):
+                s -= L[i, k] * L[j, k] * L[k, k]
+            L[i, j] = s * inv
+    q = 0.0
+    for i in range(start, 4):
+        s = E[i, b]
+        for k in range(start, i):
+            s -= L[i, k] * w[k]
+        w[i] = s
+        q += s * s / L[i, i]
+    return q if ok else math.nan
+
+
+def compile_blocks(spec):
+    """Compile the block kernel of one plug-in combination (every plug-in must have its block form):
+
+    ``run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out)`` runs
+    ``runs`` in consecutive blocks of ``block`` runs and writes each run's metrics row into ``out``, as the
+    per-run ``run_batch`` does. Releases the GIL.
+    """
+    plant_step = spec.plant.block_step
+    n_noise = max(spec.plant.n_noise, 6)
+    est_init = spec.estimator.block_init
+    est_step = spec.estimator.block_step
+    nees_start = spec.estimator.nees_start
+    has_cov = spec.estimator.covariance
+    ctrl_init = spec.controller.block_init
+    ctrl_step = spec.controller.block_step
+    ideal = spec.ideal_sensor
+
+    @kernel(nogil=True)
+    def run_block(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
+        B = runs.shape[0]
+        co = ap.co
+        z = np.empty(n_noise)
+        st = np.empty(1, dtype=np.uint64)
+        ST = np.empty(B, dtype=np.uint64)  # each run's plant stream
+        X = np.empty((4, B))
+        Xn = np.empty((4, B))
+        Y = np.empty((2, B))
+        Z = np.empty((n_noise, B))
+        U = np.zeros((2, B))
+        UA = np.zeros((2, B))  # the voltage reaching the motor
+        UP = np.zeros((2, B))  # the previous command (computation delay)
+        XH = np.empty((4, B))
+        PH = np.empty((4, 4, B))
+        NIS = np.empty(B)
+        E = np.empty((4, B))
+        L = np.empty((4, 4))
+        wv = np.empty(4)
+        CW = np.zeros((cw_size, B))
+        acc = np.zeros((8, B))  # J_w, J_u, se_w, se_th, s_nees, s_nis, tail, ref_tail
+        n_nees = np.zeros(B, dtype=np.int64)
+        lock_run = np.zeros(B, dtype=np.int64)
+        lock_steps = np.zeros(B, dtype=np.int64)
+        alive = np.ones(B, dtype=np.bool_)
+        steps = np.full(B, n_steps, dtype=np.int64)
+        est_streams = np.empty(B, dtype=np.uint64)
+        for b in range(B):
+            # truth x_0 ~ N(x0, P0) and the first sample y_0, from the run's own stream as in the per-run path
+            st[0] = new_stream(seed, runs[b], PLANT)[0]
+            normals(st, z[:6])
+            for i in range(4):
+                X[i, b] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
+            X[3, b] = wrap_angle(X[3, b])
+            if ideal:
+                Y[0, b], Y[1, b] = ideal_reading(sp, X[0, b], X[1, b], z[4], z[5])
+            else:
+                Y[0, b], Y[1, b] = reading(sp, X[0, b], X[1, b], z[4], z[5])
+            ST[b] = st[0]
+            est_streams[b] = new_stream(seed, runs[b], ESTIMATOR)[0]
+        ew = est_init(ep, x0, P0, Y, XH, PH, est_streams)
+        cw = ctrl_init(cp, CW)
+        tail_start = n_steps - n_steps // 4
+        lock_start = round(LOCK_START_S / co.dt)
+        lock_min = round(LOCK_MIN_S / co.dt)
+        n_alive = B
+        t = 0
+        while t < n_steps and n_alive > 0:
+            ctrl_step(cp, CW, cw, XH, PH, X, ref, t, U)
+            T_L = load[t]
+            for b in range(B):
+                U[0, b], U[1, b] = limit(co, U[0, b], U[1, b])
+                acc[1, b] += U[0, b] * U[0, b] + U[1, b] * U[1, b] if alive[b] else 0.0
+            for b in range(B):
+                st[0] = ST[b]
+                normals(st, z)
+                ST[b] = st[0]
+                for i in range(n_noise):
+                    Z[i, b] = z[i]
+            for b in range(B):
+                if ap.delay > 0:
+                    UA[0, b] = UP[0, b]
+                    UA[1, b] = UP[1, b]
+                    UP[0, b] = U[0, b]
+                    UP[1, b] = U[1, b]
+                else:
+                    UA[0, b] = U[0, b]
+                    UA[1, b] = U[1, b]
+                if ap.U_dt > 0.0:
+                    e0, e1 = dead_time_error(ap.U_dt, X[0, b], X[1, b])
+                    UA[0, b] += e0
+                    UA[1, b] += e1
+            plant_step(pp, X, UA, T_L, Z, Xn)
+            for b in range(B):
+                X[0, b] = Xn[0, b]
+                X[1, b] = Xn[1, b]
+                X[2, b] = Xn[2, b]
+                X[3, b] = wrap_angle(Xn[3, b])
+                if ideal:
+                    Y[0, b], Y[1, b] = ideal_reading(sp, X[0, b], X[1, b], Z[4, b], Z[5, b])
+                else:
+                    Y[0, b], Y[1, b] = reading(sp, X[0, b], X[1, b], Z[4, b], Z[5, b])
+            est_step(ep, XH, PH, ew, U, Y, NIS)
+            t += 1
+            r = ref[t]
+            count = t >= tail_start
+            for b in range(B):
+                chk = X[0, b] + X[1, b] + X[2, b] + X[3, b] + XH[0, b] + XH[1, b] + XH[2, b] + XH[3, b]
+                for i in range(4):
+                    chk += PH[i, i, b] + PH[i, 3, b]
+                if alive[b] and not math.isfinite(chk + U[0, b] + U[1, b]):
+                    alive[b] = False
+                    steps[b] = t
+                    n_alive -= 1
+            for b in range(B):
+                on = alive[b]
+                dw = X[2, b] - r
+                acc[0, b] += dw * dw if on else 0.0
+                for i in range(4):
+                    E[i, b] = XH[i, b] - X[i, b]
+            for b in range(B):
+                E[3, b] = wrap_angle(E[3, b])
+            for b in range(B):
+                on = alive[b]
+                acc[2, b] += E[2, b] * E[2, b] if on else 0.0
+                acc[3, b] += E[3, b] * E[3, b] if on else 0.0
+                if has_cov:
+                    q = _nees_lane(PH, E, b, nees_start, L, wv)
+                    use = on and math.isfinite(q)
+                    acc[4, b] += q if use else 0.0
+                    n_nees[b] += 1 if use else 0
+                acc[5, b] += NIS[b] if on else 0.0
+                if count and on:
+                    acc[6, b] += X[2, b]
+                    acc[7, b] += r
+                if on:
+                    if t > lock_start and abs(E[3, b]) > LOCK_ANGLE:
+                        lock_run[b] += 1
+                    else:
+                        if lock_run[b] >= lock_min:
+                            lock_steps[b] += lock_run[b]
+                        lock_run[b] = 0
+        for b in range(B):
+            if lock_run[b] >= lock_min:
+                lock_steps[b] += lock_run[b]
+            diverged = not alive[b]
+            t_b = steps[b]
+            n_ok = t_b - 1 if diverged else t_b
+            n = max(n_ok, 1)
+            tail_n = max(n_ok - tail_start + 1, 1) if n_ok >= tail_start else 1
+            o = out[b]
+            o[0] = acc[0, b]
+            o[1] = acc[1, b]
+            o[2] = math.sqrt(acc[2, b] / n)
+            o[3] = math.sqrt(acc[3, b] / n)
+            o[4] = acc[4, b] / n_nees[b] if n_nees[b] > 0 else math.nan
+            o[5] = acc[5, b] / n
+            o[6] = acc[6, b] / tail_n
+            o[7] = 1.0 if (not diverged and o[6] * acc[7, b] < 0.0) else 0.0
+            o[8] = 1.0 if diverged else 0.0
+            o[9] = t_b
+            o[10] = 1.0 if lock_steps[b] > 0 else 0.0
+            o[11] = lock_steps[b] * co.dt
+
+    @kernel(nogil=True)
+    def run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out):
+        n = runs.shape[0]
+        for lo in range(0, n, block):
+            hi = min(lo + block, n)
+            run_block(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[lo:hi], cw_size, out[lo:hi])
+
+    return run_blocks

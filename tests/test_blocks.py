@@ -1,0 +1,128 @@
+"""The block engine (pmsm.blocks) against the per-run path: bit for bit, for every registered plug-in that has
+a block form, whatever the block size and the number of threads; divergence masked run by run."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pmsm.controllers import CONTROLLERS
+from pmsm.controllers.pi import make_params as pi_params
+from pmsm.controllers.pi import pi_block_init, pi_block_step, pi_init, pi_step
+from pmsm.engine import METRICS, LoopSpec, kernels
+from pmsm.estimators import ESTIMATORS
+from pmsm.jit import kernel
+from pmsm.plants import PLANTS
+from pmsm.plugins import Controller
+from pmsm.simulation import run_study
+
+#: the seed's easy and two-humped cases, a load step, a reversal through zero, and the inverter scenario
+#: (computation delay, dead time, sensor offset, gain and quantization)
+SCENARIOS = ("seed-ptheta-1", "seed-ptheta-10", "load-step", "reversal", "inverter")
+RUNS = 21  # not a multiple of the block sizes below: the last block is partial
+H = 0.3
+
+
+def _with_blocks(registry, *fields):
+    return [n for n in registry if all(getattr(registry[n], f) is not None for f in fields)]
+
+
+BLOCK_ESTIMATORS = _with_blocks(ESTIMATORS, "block_init", "block_step")
+BLOCK_CONTROLLERS = _with_blocks(CONTROLLERS, "block_init", "block_step")
+BLOCK_PLANTS = _with_blocks(PLANTS, "block_step")
+
+
+def assert_rows_equal(a: dict, b: dict) -> None:
+    for m in METRICS:
+        np.testing.assert_array_equal(a[m], b[m], err_msg=m)
+
+
+def _study(scenario, estimator, controller, block_size, threads, plant=None, runs=RUNS, horizon_s=H, seed=3):
+    return run_study(
+        scenario,
+        estimator=estimator,
+        controller=controller,
+        plant=plant,
+        runs=runs,
+        horizon_s=horizon_s,
+        seed=seed,
+        threads=threads,
+        block_size=block_size,
+    )
+
+
+def test_the_fast_path_plug_ins_have_block_forms():
+    assert {"ekf"} <= set(BLOCK_ESTIMATORS)
+    assert {"pi", "oracle"} <= set(BLOCK_CONTROLLERS)
+    assert {"euler-ab"} <= set(BLOCK_PLANTS)
+    spec = LoopSpec(PLANTS["euler-ab"], ESTIMATORS["ekf"], CONTROLLERS["pi"])
+    assert kernels(spec).run_blocks is not None
+    spec = LoopSpec(PLANTS["continuous"], ESTIMATORS["ekf"], CONTROLLERS["pi"])
+    assert (kernels(spec).run_blocks is None) == (PLANTS["continuous"].block_step is None)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("estimator", BLOCK_ESTIMATORS)
+@pytest.mark.parametrize("controller", BLOCK_CONTROLLERS)
+def test_block_path_equals_the_per_run_path(scenario, estimator, controller):
+    ref = _study(scenario, estimator, controller, block_size=1, threads=1)
+    assert ref.per_run["diverged"].sum() == 0
+    for block, threads in ((3, 1), (16, 2), (64, 2)):
+        assert_rows_equal(_study(scenario, estimator, controller, block, threads).per_run, ref.per_run)
+
+
+@pytest.mark.parametrize("plant", BLOCK_PLANTS)
+def test_block_plants_equal_their_single_step(plant):
+    ref = _study("seed-ptheta-1", "ekf", "pi", block_size=1, threads=1, plant=plant)
+    assert_rows_equal(_study("seed-ptheta-1", "ekf", "pi", 8, 1, plant=plant).per_run, ref.per_run)
+
+
+def test_results_do_not_depend_on_the_block_size_or_threads_over_a_long_horizon():
+    """One full seed horizon (2 s, 16,000 steps) with wrong-direction runs: the rows the studies store."""
+    a = run_study("seed-ptheta-10", runs=40, seed=11, threads=1, block_size=1)
+    assert a.per_run["wrong_direction"].sum() > 0
+    for block, threads in ((32, 2), (7, 1)):
+        b = run_study("seed-ptheta-10", runs=40, seed=11, threads=threads, block_size=block)
+        assert_rows_equal(b.per_run, a.per_run)
+
+
+# --- divergence: a run that turns non-finite is masked in its block, the others go on -------------------
+
+
+@kernel
+def _nan_when_fast_step(p, ws, xh, Ph, x, ref, t, u):
+    pi_step(p, ws, xh, Ph, x, ref, t, u)
+    if x[2] > 1.1:
+        u[0] = math.nan
+
+
+@kernel
+def _nan_when_fast_block_step(p, CW, W, XH, PH, X, ref, t, U):
+    pi_block_step(p, CW, W, XH, PH, X, ref, t, U)
+    for b in range(XH.shape[1]):
+        if X[2, b] > 1.1:
+            U[0, b] = math.nan
+
+
+NAN_WHEN_FAST = Controller(
+    "nan-when-fast", "PI that writes NaN when omega > 1.1 (test only)", pi_init, _nan_when_fast_step, pi_params,
+    lambda params: 3, (), pi_block_init, _nan_when_fast_block_step,
+)  # fmt: skip
+
+
+def test_diverging_runs_are_masked_in_their_block():
+    kw = {"runs": 20, "horizon_s": 0.05, "seed": 5}  # as tests/test_engine.py: some of these runs diverge
+    ref = _study("seed-ptheta-0.01", "ekf", NAN_WHEN_FAST, 1, 1, **kw)
+    div = ref.per_run["diverged"] == 1.0
+    assert 0 < div.sum() < 20
+    assert np.any(ref.per_run["steps"][div] < ref.per_run["steps"].max())
+    for block, threads in ((4, 1), (20, 1), (8, 2)):
+        assert_rows_equal(_study("seed-ptheta-0.01", "ekf", NAN_WHEN_FAST, block, threads, **kw).per_run, ref.per_run)
+
+
+def test_block_size_is_validated():
+    for bad in (0, -1, 4097, 2.5, "8"):
+        with pytest.raises(ValueError, match="block_size"):
+            run_study("seed-ptheta-1", runs=2, horizon_s=0.01, block_size=bad)
