@@ -1,13 +1,17 @@
-"""Closed-loop throughput: plant + 4-state EKF + PI, single trajectory and the 10,000 x 16,000 batch; each estimator
+"""Closed-loop throughput: plant + 4-state EKF + PI on a single trajectory and in the 10,000 x 16,000 batch, on
+today's per-run path and on the block path (pmsm.blocks) in the same run, with the ratios; each estimator
 with each controller on a single trajectory, against real time (one sample every 125 us).
 
     python benchmarks/closed_loop.py [--batch-runs 10000] [--update-readme]
 
 Prints the figures with the machine they came from; ``--update-readme`` writes them into README's ``bench``
-block, ``--update-doc`` into the ``estimator-bench`` block of docs/estimators.md. Controllers named with
-``--controllers`` are timed single-trajectory too, with each estimator of ``--estimators``; every other
-registered estimator (``--pi-estimators``, default all) is timed with PI, and its cost per sample is compared
-with the drive's 125 us sampling period.
+block, ``--update-doc`` into the ``estimator-bench`` block of docs/estimators.md. ``--ratios`` lists the
+controller:estimator loops whose per-run and block paths are compared on one thread (a loop with a plug-in
+that has no block form runs per-run only, and says so); ``--block-sizes`` sweeps the block size. The floor row
+is the scalar work a block cannot vectorise (the normals and the sine-cosine pairs of a step), timed alone.
+Controllers named with ``--controllers`` are timed single-trajectory too, with each estimator of
+``--estimators``; every other registered estimator (``--pi-estimators``, default all) is timed with PI, and its
+cost per sample is compared with the drive's 125 us sampling period.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import platform
 import time
 from pathlib import Path
 
-from pmsm.bench import bench_batch, bench_single
+from pmsm.bench import bench_batch, bench_floor, bench_single
+from pmsm.engine import BLOCK, LoopSpec
 from pmsm.estimators import ESTIMATORS
 from pmsm.report import replace_block
 
@@ -37,10 +42,26 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
 
 
+def has_blocks(controller: str, estimator: str) -> bool:
+    from pmsm.blocks import has_block_form
+    from pmsm.controllers import CONTROLLERS
+    from pmsm.plants import PLANTS
+
+    return has_block_form(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[estimator], CONTROLLERS[controller]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--batch-runs", type=int, default=10000, help="0 skips the batch measurement")
     ap.add_argument("--steps", type=int, default=16000)
+    ap.add_argument("--block", type=int, default=BLOCK, help="runs per block on the block path")
+    ap.add_argument("--block-sizes", default="8,16,32,64,128", help="block sizes swept on one thread ('' skips)")
+    ap.add_argument(
+        "--ratios",
+        default="pi:ekf,oracle:ekf,pi:gsf,lqg:ekf,cautious:ekf,dual:ekf",
+        help="controller:estimator loops compared per-run against block on one thread",
+    )
+    ap.add_argument("--ratio-runs", type=int, default=256, help="runs of each one-thread comparison")
     ap.add_argument("--controllers", default="pi,oracle")
     ap.add_argument("--estimators", default="ekf,gsf,mpf,flux-observer", help="estimators to time the controllers with")
     ap.add_argument(
@@ -59,6 +80,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     clock = time.thread_time if args.cpu_time else time.perf_counter
+    B = args.block
     single = bench_single("pi", args.steps)
     rows = [
         "| measurement | figure |",
@@ -66,11 +88,40 @@ def main() -> None:
         f"| single trajectory, 1 thread (plant + EKF + PI) | {single / 1e6:.2f} M steps/s |",
     ]
     if args.batch_runs > 0:  # 0: only the single-trajectory figures
-        batch = bench_batch(args.batch_runs, args.steps)
+        per_run = bench_batch(args.batch_runs, args.steps, block_size=1)
+        block = bench_batch(args.batch_runs, args.steps, block_size=B)
+        n = f"{args.batch_runs} runs x {args.steps} steps, {block['threads']} threads"
+        rows += [
+            f"| batch {n}, per-run path | {per_run['steps_per_s'] / 1e6:.2f} M steps/s, {per_run['wall_s']:.1f} s |",
+            f"| batch {n}, blocks of {B} runs | {block['steps_per_s'] / 1e6:.2f} M steps/s, {block['wall_s']:.1f} s "
+            f"(**{block['steps_per_s'] / per_run['steps_per_s']:.2f}x** the per-run path) |",
+        ]
+    for pair in [p for p in args.ratios.split(",") if p]:
+        c, e = pair.split(":")
+        if not has_blocks(c, e):
+            rows.append(f"| `{c}` + `{e}`, {args.ratio_runs} runs, 1 thread | per-run path only (no block form) |")
+            continue
+        a = bench_batch(args.ratio_runs, args.steps, threads=1, block_size=1, controller=c, estimator=e)
+        b = bench_batch(args.ratio_runs, args.steps, threads=1, block_size=B, controller=c, estimator=e)
+        ra, rb = a["steps_per_s"], b["steps_per_s"]
         rows.append(
-            f"| batch {args.batch_runs} runs x {args.steps} steps, {batch['threads']} threads | "
-            f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.1f} s |"
+            f"| `{c}` + `{e}`, {args.ratio_runs} runs, 1 thread | per-run {ra / 1e6:.2f} M, "
+            f"blocks of {B} {rb / 1e6:.2f} M steps/s (**{rb / ra:.2f}x**) |"
         )
+    sizes = [int(s) for s in args.block_sizes.split(",") if s]
+    if sizes:
+        figs = [bench_batch(args.ratio_runs, args.steps, threads=1, block_size=s)["steps_per_s"] for s in sizes]
+        rows.append(
+            "| `pi` + `ekf`, 1 thread, by block size | "
+            + ", ".join(f"{s}: {f / 1e6:.2f} M" for s, f in zip(sizes, figs, strict=True))
+            + " steps/s |"
+        )
+    floor = bench_floor(B)
+    ns = floor["normals_ns"] + floor["sincos_ns"]
+    rows.append(
+        f"| floor of a block's run-step, 1 thread: 6 normals + 3 sin/cos pairs, scalar | {floor['normals_ns']:.1f} + "
+        f"{floor['sincos_ns']:.1f} ns = at most {1e3 / ns:.1f} M steps/s per thread |"
+    )
     for e in args.estimators.split(","):
         for c in [c for c in args.controllers.split(",") if c]:
             sps = bench_single(c, args.steps, estimator=e, clock=clock)

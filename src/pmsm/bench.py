@@ -2,7 +2,11 @@
 
 - single trajectory: runs one after another on one thread (a run is one trajectory; its 16,000 steps
   are sequential), best of ``repeats``;
-- batch: ``runs`` trajectories spread over all threads, as a Monte Carlo study runs them.
+- batch: ``runs`` trajectories spread over all threads, as a Monte Carlo study runs them, on the block path
+  (:mod:`pmsm.blocks`, ``block_size`` runs advanced together) or, with ``block_size=1``, the per-run path;
+- floor: what every run-step of the block path must still do one run at a time, whatever the block: the six
+  standard normals of the plant and sensor noise (Marsaglia's polar method, a rejection loop) and the three
+  sine-cosine pairs of the loop (plant, estimator, controller), all scalar C-library calls.
 
 Compilation is excluded (a short warm-up run first). ``clock`` picks the timer of the single-trajectory figure:
 wall time (default) or ``time.thread_time``, the CPU time of the timing thread, which a machine shared with
@@ -11,13 +15,18 @@ other jobs inflates less.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
-from pmsm.engine import default_threads
+import numpy as np
+
+from pmsm.engine import BLOCK, default_threads
+from pmsm.jit import kernel
+from pmsm.rng import PLANT, new_stream, normals
 from pmsm.simulation import run_study
 
-__all__ = ["bench_batch", "bench_single"]
+__all__ = ["bench_batch", "bench_floor", "bench_single"]
 
 _SCENARIO = "seed-ptheta-1"
 
@@ -33,7 +42,7 @@ def bench_single(
 ) -> float:
     """Steps per second of single trajectories on one thread (plant + estimator + controller)."""
     dt = 125e-6
-    run_study(scenario, controller=controller, estimator=estimator, runs=1, horizon_s=4 * dt, threads=1)
+    run_study(scenario, controller=controller, estimator=estimator, runs=1, horizon_s=4 * dt, threads=1, block_size=1)
     best = 0.0
     for r in range(repeats):
         t0 = clock()
@@ -45,18 +54,73 @@ def bench_single(
             horizon_s=steps * dt,
             threads=1,
             seed=r,
+            block_size=1,
         )
         wall = clock() - t0
         best = max(best, float(res.per_run["steps"].sum()) / wall)
     return best
 
 
-def bench_batch(runs: int = 10000, steps: int = 16000, threads: int | None = None) -> dict[str, float]:
-    """Steps per second of a batch of ``runs`` trajectories on ``threads`` threads (default: all)."""
+def bench_batch(
+    runs: int = 10000,
+    steps: int = 16000,
+    threads: int | None = None,
+    block_size: int = BLOCK,
+    controller: str = "pi",
+    estimator: str = "ekf",
+) -> dict[str, float]:
+    """Steps per second of a batch of ``runs`` trajectories on ``threads`` threads (default: all), in blocks of
+    ``block_size`` runs (1: the per-run path)."""
     dt = 125e-6
     threads = threads or default_threads()
-    run_study(_SCENARIO, runs=threads, horizon_s=4 * dt, threads=threads)
+    kw = {"controller": controller, "estimator": estimator, "threads": threads, "block_size": block_size}
+    run_study(_SCENARIO, runs=threads, horizon_s=4 * dt, **kw)
     t0 = time.perf_counter()
-    res = run_study(_SCENARIO, runs=runs, horizon_s=steps * dt, threads=threads, chunk_size=max(runs, 1))
+    res = run_study(_SCENARIO, runs=runs, horizon_s=steps * dt, chunk_size=max(runs, 1), **kw)
     wall = time.perf_counter() - t0
     return {"steps_per_s": float(res.per_run["steps"].sum()) / wall, "wall_s": wall, "threads": threads}
+
+
+@kernel
+def _normals_loop(block: int, steps: int) -> float:
+    st = np.empty(1, dtype=np.uint64)
+    ST = np.empty(block, dtype=np.uint64)
+    z = np.empty(6)
+    for b in range(block):
+        ST[b] = new_stream(0, b, PLANT)[0]
+    acc = 0.0
+    for _ in range(steps):
+        for b in range(block):
+            st[0] = ST[b]
+            normals(st, z)
+            ST[b] = st[0]
+            acc += z[0] + z[5]
+    return acc
+
+
+@kernel
+def _sincos_loop(block: int, steps: int) -> float:
+    th = np.linspace(-3.0, 3.0, block)
+    acc = 0.0
+    for _ in range(steps):
+        for b in range(block):
+            for k in range(3):
+                a = th[b] + 0.25 * k
+                acc += math.sin(a) + math.cos(a)
+            th[b] += 1e-4
+    return acc
+
+
+def bench_floor(block: int = BLOCK, steps: int = 20000) -> dict[str, float]:
+    """Nanoseconds per run-step (one thread) of the scalar work a block cannot vectorise: the six normals and
+    the three sine-cosine pairs of a PI + EKF step, timed alone over a block of runs (best of 3)."""
+    out = {}
+    for name, fn in (("normals_ns", _normals_loop), ("sincos_ns", _sincos_loop)):
+        fn(block, 2)
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            fn(block, steps)
+            best = min(best, time.perf_counter() - t0)
+        out[name] = best / (block * steps) * 1e9
+    return out
