@@ -1,5 +1,6 @@
-"""The block engine (pmsm.blocks) against the per-run path: bit for bit, for every registered plug-in that has
-a block form, whatever the block size and the number of threads; divergence masked run by run."""
+"""The block engine (pmsm.blocks) against the per-run path: bit for bit, for every registered plug-in (with its
+own block form, or lane by lane from its single step), whatever the block size and the number of threads;
+divergence masked run by run."""
 
 from __future__ import annotations
 
@@ -57,10 +58,13 @@ def test_the_fast_path_plug_ins_have_block_forms():
     assert {"ekf"} <= set(BLOCK_ESTIMATORS)
     assert {"pi", "oracle"} <= set(BLOCK_CONTROLLERS)
     assert {"euler-ab"} <= set(BLOCK_PLANTS)
-    spec = LoopSpec(PLANTS["euler-ab"], ESTIMATORS["ekf"], CONTROLLERS["pi"])
-    assert kernels(spec).run_blocks is not None
-    spec = LoopSpec(PLANTS["continuous"], ESTIMATORS["ekf"], CONTROLLERS["pi"])
-    assert (kernels(spec).run_blocks is None) == (PLANTS["continuous"].block_step is None)
+    # blocks by default where the estimator or the controller has its block form
+    assert kernels(LoopSpec(PLANTS["continuous"], ESTIMATORS["ekf"], CONTROLLERS["pi"])).prefer_blocks
+    lanes_only = [
+        (e, c) for e in ESTIMATORS for c in CONTROLLERS if e not in BLOCK_ESTIMATORS and c not in BLOCK_CONTROLLERS
+    ]
+    for e, c in lanes_only[:2]:
+        assert not kernels(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[e], CONTROLLERS[c])).prefer_blocks
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -73,10 +77,31 @@ def test_block_path_equals_the_per_run_path(scenario, estimator, controller):
         assert_rows_equal(_study(scenario, estimator, controller, block, threads).per_run, ref.per_run)
 
 
-@pytest.mark.parametrize("plant", BLOCK_PLANTS)
-def test_block_plants_equal_their_single_step(plant):
+@pytest.mark.parametrize("plant", list(PLANTS))
+def test_every_plant_runs_in_blocks(plant):
     ref = _study("seed-ptheta-1", "ekf", "pi", block_size=1, threads=1, plant=plant)
     assert_rows_equal(_study("seed-ptheta-1", "ekf", "pi", 8, 1, plant=plant).per_run, ref.per_run)
+
+
+@pytest.mark.parametrize("estimator", list(ESTIMATORS))
+def test_every_estimator_runs_in_blocks(estimator):
+    """Each registered estimator, with its block form or lane by lane, on the two-humped seed case and a load
+    step (runs that go backwards, lose lock, or whose particles resample)."""
+    for scenario in ("seed-ptheta-10", "load-step"):
+        ref = _study(scenario, estimator, "pi", block_size=1, threads=1, runs=9)
+        for block, threads in ((4, 1), (16, 2)):
+            assert_rows_equal(_study(scenario, estimator, "pi", block, threads, runs=9).per_run, ref.per_run)
+
+
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
+def test_every_controller_runs_in_blocks(controller):
+    """Each registered controller, with its block form or lane by lane (the LQ controllers' preview of the
+    reversal's request included)."""
+    for scenario in ("seed-ptheta-10", "reversal"):
+        ref = _study(scenario, "ekf", controller, block_size=1, threads=1, runs=9, horizon_s=0.1)
+        for block, threads in ((4, 1), (16, 2)):
+            got = _study(scenario, "ekf", controller, block, threads, runs=9, horizon_s=0.1)
+            assert_rows_equal(got.per_run, ref.per_run)
 
 
 def test_results_do_not_depend_on_the_block_size_or_threads_over_a_long_horizon():

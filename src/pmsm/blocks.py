@@ -18,8 +18,13 @@ What is not vectorised. The transcendental functions (``sin``, ``cos``, the ``lo
 are the C library's scalar calls, the same as in the per-run path, and the normals come from Marsaglia's polar
 method, a rejection loop per run: they are the floor of a block's cost (benchmarks/closed_loop.py).
 
-A plug-in runs in blocks when it provides its block form (:mod:`pmsm.plugins`); a combination where any
-plug-in lacks one runs on the per-run path, with the same results.
+Every plug-in runs in blocks. A plug-in that provides its block form (:mod:`pmsm.plugins`) is called once per
+stage for the whole block; any other is run *lane by lane* from its single step, which is the one definition of
+it: each run's belief, state and input are copied into contiguous scratch, the single step is called with that
+run's own work (the estimator's tuple from its ``init``, a row of controller state), and the results copied
+back. Lane mode is bit for bit the per-run path by construction; it gains only what the block's shared stages
+(noise, plant, sensor, metrics) gain, so a loop whose plug-ins all lack a block form stays on the per-run path
+unless asked (:func:`use_blocks`).
 """
 
 from __future__ import annotations
@@ -35,13 +40,138 @@ from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
 from pmsm.sensor import ideal_reading, reading
 from pmsm.transforms import wrap_angle
 
-__all__ = ["compile_blocks", "has_block_form"]
+__all__ = ["compile_blocks", "has_block_form", "native_forms", "use_blocks"]
+
+
+def native_forms(spec) -> tuple[bool, bool, bool]:
+    """Whether the plant, the estimator and the controller of the loop ``spec`` provide their block forms."""
+    p, e, c, _ = spec
+    return (
+        p.block_step is not None,
+        e.block_init is not None and e.block_step is not None,
+        c.block_init is not None and c.block_step is not None,
+    )
 
 
 def has_block_form(spec) -> bool:
     """Whether every plug-in of the loop ``spec`` provides its block form."""
-    p, e, c, _ = spec
-    return p.block_step is not None and None not in (e.block_init, e.block_step, c.block_init, c.block_step)
+    return all(native_forms(spec))
+
+
+def use_blocks(spec) -> bool:
+    """Whether the engine runs ``spec`` in blocks by default: where the estimator or the controller, the dear
+    stages, have their block forms (the others then run lane by lane)."""
+    _, e, c = native_forms(spec)
+    return e or c
+
+
+def _lane_plant(step):
+    """The block form of a plant from its single step, lane by lane (module docstring)."""
+
+    @kernel
+    def block_step(pp, X, U, T_L, Z, Xn, lane):
+        x, u, z, xn = lane
+        for b in range(X.shape[1]):
+            for i in range(4):
+                x[i] = X[i, b]
+            u[0] = U[0, b]
+            u[1] = U[1, b]
+            for i in range(z.shape[0]):
+                z[i] = Z[i, b]
+            step(pp, x, u, T_L, z, xn)
+            for i in range(4):
+                Xn[i, b] = xn[i]
+
+    return block_step
+
+
+def _native_plant(block):
+    @kernel
+    def block_step(pp, X, U, T_L, Z, Xn, lane):
+        block(pp, X, U, T_L, Z, Xn)
+
+    return block_step
+
+
+@inline_kernel
+def _lane_in(XH, PH, b: int, xh, Ph) -> None:
+    for i in range(4):
+        xh[i] = XH[i, b]
+        for j in range(4):
+            Ph[i, j] = PH[i, j, b]
+
+
+@inline_kernel
+def _lane_out(xh, Ph, XH, PH, b: int) -> None:
+    for i in range(4):
+        XH[i, b] = xh[i]
+        for j in range(4):
+            PH[i, j, b] = Ph[i, j]
+
+
+def _lane_estimator(init, step):
+    """The block forms of an estimator from its single ``init`` and ``step``: one work tuple per run."""
+
+    @kernel
+    def block_init(ep, x0, P0, Y0, XH, PH, streams):
+        xh = np.empty(4)
+        Ph = np.empty((4, 4))
+        y = np.empty(2)
+        u = np.empty(2)
+        st = np.empty(1, dtype=np.uint64)
+        st[0] = streams[0]
+        y[0] = Y0[0, 0]
+        y[1] = Y0[1, 0]
+        ws = [init(ep, x0, P0, y, xh, Ph, st)]
+        _lane_out(xh, Ph, XH, PH, 0)
+        for b in range(1, XH.shape[1]):
+            st = np.empty(1, dtype=np.uint64)  # the run's own stream, kept by its work (particles draw from it)
+            st[0] = streams[b]
+            y[0] = Y0[0, b]
+            y[1] = Y0[1, b]
+            ws.append(init(ep, x0, P0, y, xh, Ph, st))
+            _lane_out(xh, Ph, XH, PH, b)
+        return ws, xh, Ph, y, u
+
+    @kernel
+    def block_step(ep, XH, PH, W, U, Y, NIS):
+        ws, xh, Ph, y, u = W
+        for b in range(XH.shape[1]):
+            _lane_in(XH, PH, b, xh, Ph)
+            u[0] = U[0, b]
+            u[1] = U[1, b]
+            y[0] = Y[0, b]
+            y[1] = Y[1, b]
+            NIS[b] = step(ep, xh, Ph, ws[b], u, y)
+            _lane_out(xh, Ph, XH, PH, b)
+
+    return block_init, block_step
+
+
+def _lane_controller(init, step):
+    """The block forms of a controller from its single ``init`` and ``step``: one row of state per run."""
+
+    @kernel
+    def block_init(cp, CW):
+        rows = np.zeros((CW.shape[1], CW.shape[0]))
+        for b in range(CW.shape[1]):
+            init(cp, rows[b])
+        return rows, np.empty(4), np.empty((4, 4)), np.empty(4), np.empty(2)
+
+    @kernel
+    def block_step(cp, CW, W, XH, PH, X, ref, t, U):
+        rows, xh, Ph, x, u = W
+        for b in range(XH.shape[1]):
+            _lane_in(XH, PH, b, xh, Ph)
+            for i in range(4):
+                x[i] = X[i, b]
+            u[0] = U[0, b]
+            u[1] = U[1, b]
+            step(cp, rows[b], xh, Ph, x, ref, t, u)
+            U[0, b] = u[0]
+            U[1, b] = u[1]
+
+    return block_init, block_step
 
 
 @inline_kernel
@@ -73,21 +203,20 @@ def _nees_lane(PH, E, b: int, start: int, L, w) -> float:
 
 
 def compile_blocks(spec):
-    """Compile the block kernel of one plug-in combination (every plug-in must have its block form):
+    """Compile the block kernel of one plug-in combination (plug-ins without a block form run lane by lane):
 
     ``run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out)`` runs
     ``runs`` in consecutive blocks of ``block`` runs and writes each run's metrics row into ``out``, as the
     per-run ``run_batch`` does. Releases the GIL.
     """
-    plant_step = spec.plant.block_step
-    n_noise = max(spec.plant.n_noise, 6)
-    est_init = spec.estimator.block_init
-    est_step = spec.estimator.block_step
-    nees_start = spec.estimator.nees_start
-    has_cov = spec.estimator.covariance
-    ctrl_init = spec.controller.block_init
-    ctrl_step = spec.controller.block_step
-    ideal = spec.ideal_sensor
+    pl, es, ct, ideal = spec
+    native_p, native_e, native_c = native_forms(spec)
+    plant_step = _native_plant(pl.block_step) if native_p else _lane_plant(pl.step)
+    n_noise = max(pl.n_noise, 6)
+    est_init, est_step = (es.block_init, es.block_step) if native_e else _lane_estimator(es.init, es.step)
+    nees_start = es.nees_start
+    has_cov = es.covariance
+    ctrl_init, ctrl_step = (ct.block_init, ct.block_step) if native_c else _lane_controller(ct.init, ct.step)
 
     @kernel(nogil=True)
     def run_block(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
@@ -117,6 +246,7 @@ def compile_blocks(spec):
         alive = np.ones(B, dtype=np.bool_)
         steps = np.full(B, n_steps, dtype=np.int64)
         est_streams = np.empty(B, dtype=np.uint64)
+        lane = (np.empty(4), np.empty(2), np.empty(n_noise), np.empty(4))  # a lane-by-lane plant's scratch
         for b in range(B):
             # truth x_0 ~ N(x0, P0) and the first sample y_0, from the run's own stream as in the per-run path
             st[0] = new_stream(seed, runs[b], PLANT)[0]
@@ -162,7 +292,7 @@ def compile_blocks(spec):
                     e0, e1 = dead_time_error(ap.U_dt, X[0, b], X[1, b])
                     UA[0, b] += e0
                     UA[1, b] += e1
-            plant_step(pp, X, UA, T_L, Z, Xn)
+            plant_step(pp, X, UA, T_L, Z, Xn, lane)
             for b in range(B):
                 X[0, b] = Xn[0, b]
                 X[1, b] = Xn[1, b]

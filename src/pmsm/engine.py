@@ -96,8 +96,10 @@ class LoopSpec(NamedTuple):
 class Kernels(NamedTuple):
     run_one: object  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out_metrics, traj, record)
     run_batch: object  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out_metrics)
-    # the block kernel (pmsm.blocks), None where a plug-in of the loop has no block form:
-    run_blocks: object = None  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out)
+    # the block kernel (pmsm.blocks), compiled when first used:
+    blocks: object = None  # () -> run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size,
+    #                                        block, out)
+    prefer_blocks: bool = False  # whether run_parallel runs in blocks by default (pmsm.blocks.use_blocks)
 
 
 def kernels(spec: LoopSpec) -> Kernels:
@@ -256,9 +258,9 @@ def _compile(spec: LoopSpec) -> Kernels:
             cw = np.zeros(cw_size)
             run_one(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[k], cw, out[k], no_traj, False)
 
-    from pmsm.blocks import compile_blocks, has_block_form  # pmsm.blocks imports this module's constants
+    from pmsm.blocks import compile_blocks, use_blocks  # pmsm.blocks imports this module's constants
 
-    return Kernels(run_one, run_batch, compile_blocks(spec) if has_block_form(spec) else None)
+    return Kernels(run_one, run_batch, cache(lambda: compile_blocks(spec)), use_blocks(spec))
 
 
 def default_threads() -> int:
@@ -277,18 +279,21 @@ def run_parallel(
     args_after_runs: tuple,
     out: np.ndarray,
     threads: int | None = None,
-    block: int = BLOCK,
+    block: int | None = None,
 ) -> None:
-    """Run ``runs`` split into contiguous slices, one per thread: in blocks of ``block`` runs where the loop
-    has a block kernel and ``block > 1``, else one run after another (``k.run_batch``).
+    """Run ``runs`` split into contiguous slices, one per thread, each in blocks of ``block`` runs
+    (:mod:`pmsm.blocks`), or with ``block=1`` one run after another (``k.run_batch``). ``None``: blocks of
+    :data:`BLOCK` where the loop prefers them (``k.prefer_blocks``), else one run after another.
 
     Each run writes only its own row of ``out``, and its noise depends only on ``(seed, run)``, so neither
     the split nor the block size changes anything in the results.
     """
     n = runs.shape[0]
     threads = min(threads or default_threads(), n)
-    if k.run_blocks is not None and block > 1:
-        fn, extra = k.run_blocks, (*args_after_runs, int(block))
+    if block is None:
+        block = BLOCK if k.prefer_blocks else 1
+    if block > 1:
+        fn, extra = k.blocks(), (*args_after_runs, int(block))
     else:
         fn, extra = k.run_batch, args_after_runs
     if threads <= 1:

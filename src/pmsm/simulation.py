@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pmsm.controllers import CONTROLLERS
-from pmsm.engine import BLOCK, METRICS, TRAJECTORY, LoopSpec, kernels, offline_kernel, run_parallel
+from pmsm.engine import METRICS, TRAJECTORY, LoopSpec, kernels, offline_kernel, run_parallel
 from pmsm.estimators import ESTIMATORS
 from pmsm.inverter import ActuatorParams
 from pmsm.metrics import summarize
@@ -273,16 +273,16 @@ def run_study(
     threads: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     sink: Callable[[dict[str, np.ndarray]], None] | None = None,
-    block_size: int = BLOCK,
+    block_size: int | None = None,
 ) -> StudyResult:
     """Run ``runs`` closed-loop Monte Carlo runs (indices ``first_run ..``) and aggregate their metrics.
 
     Runs are processed in chunks of ``chunk_size``; after each, ``progress(done, runs)`` is called and
     ``sink(rows)`` gets that chunk's per-run rows, so a long study can write results as it goes.
     Each chunk is split over ``threads`` threads (default: numba's thread count, ``NUMBA_NUM_THREADS``).
-    Where every plug-in of the loop has a block form, each thread advances ``block_size`` runs together
-    (:mod:`pmsm.blocks`; 1: one run after another). Results do not depend on ``chunk_size``, ``threads``
-    or ``block_size``.
+    Each thread advances ``block_size`` runs together (:mod:`pmsm.blocks`; 1: one run after another; None:
+    blocks of :data:`pmsm.engine.BLOCK` where the loop's estimator or controller has a block form). Results
+    do not depend on ``chunk_size``, ``threads`` or ``block_size``.
     """
     if not isinstance(runs, int | np.integer) or runs < 1:
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
@@ -290,7 +290,7 @@ def run_study(
         raise ValueError(f"q must be a finite number >= 0, got {q!r}")
     if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if not isinstance(block_size, int | np.integer) or not 1 <= block_size <= 4096:
+    if block_size is not None and (not isinstance(block_size, int | np.integer) or not 1 <= block_size <= 4096):
         raise ValueError(f"block_size must be an integer in [1, 4096], got {block_size!r}")
     seed = _check_seed(seed)
     if _check_index(first_run, "first_run") + runs > 2**63:
