@@ -42,12 +42,15 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
 
 
-def has_blocks(controller: str, estimator: str) -> bool:
-    from pmsm.blocks import has_block_form
+def lanes(controller: str, estimator: str) -> str:
+    """Which of the two runs lane by lane from its single step (pmsm.blocks), as a note for the table."""
+    from pmsm.blocks import native_forms
     from pmsm.controllers import CONTROLLERS
     from pmsm.plants import PLANTS
 
-    return has_block_form(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[estimator], CONTROLLERS[controller]))
+    _, e, c = native_forms(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[estimator], CONTROLLERS[controller]))
+    names = [n for n, native in ((estimator, e), (controller, c)) if not native]
+    return f" ({' and '.join(names)} lane by lane)" if names else ""
 
 
 def main() -> None:
@@ -98,14 +101,11 @@ def main() -> None:
         ]
     for pair in [p for p in args.ratios.split(",") if p]:
         c, e = pair.split(":")
-        if not has_blocks(c, e):
-            rows.append(f"| `{c}` + `{e}`, {args.ratio_runs} runs, 1 thread | per-run path only (no block form) |")
-            continue
         a = bench_batch(args.ratio_runs, args.steps, threads=1, block_size=1, controller=c, estimator=e)
         b = bench_batch(args.ratio_runs, args.steps, threads=1, block_size=B, controller=c, estimator=e)
         ra, rb = a["steps_per_s"], b["steps_per_s"]
         rows.append(
-            f"| `{c}` + `{e}`, {args.ratio_runs} runs, 1 thread | per-run {ra / 1e6:.2f} M, "
+            f"| `{c}` + `{e}`{lanes(c, e)}, {args.ratio_runs} runs, 1 thread | per-run {ra / 1e6:.2f} M, "
             f"blocks of {B} {rb / 1e6:.2f} M steps/s (**{rb / ra:.2f}x**) |"
         )
     sizes = [int(s) for s in args.block_sizes.split(",") if s]

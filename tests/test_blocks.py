@@ -58,13 +58,10 @@ def test_the_fast_path_plug_ins_have_block_forms():
     assert {"ekf"} <= set(BLOCK_ESTIMATORS)
     assert {"pi", "oracle"} <= set(BLOCK_CONTROLLERS)
     assert {"euler-ab"} <= set(BLOCK_PLANTS)
-    # blocks by default where the estimator or the controller has its block form
+    # blocks by default where the estimator has its block form
     assert kernels(LoopSpec(PLANTS["continuous"], ESTIMATORS["ekf"], CONTROLLERS["pi"])).prefer_blocks
-    lanes_only = [
-        (e, c) for e in ESTIMATORS for c in CONTROLLERS if e not in BLOCK_ESTIMATORS and c not in BLOCK_CONTROLLERS
-    ]
-    for e, c in lanes_only[:2]:
-        assert not kernels(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[e], CONTROLLERS[c])).prefer_blocks
+    for e in [e for e in ESTIMATORS if e not in BLOCK_ESTIMATORS][:2]:
+        assert not kernels(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[e], CONTROLLERS["pi"])).prefer_blocks
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

@@ -23,7 +23,7 @@ stage for the whole block; any other is run *lane by lane* from its single step,
 it: each run's belief, state and input are copied into contiguous scratch, the single step is called with that
 run's own work (the estimator's tuple from its ``init``, a row of controller state), and the results copied
 back. Lane mode is bit for bit the per-run path by construction; it gains only what the block's shared stages
-(noise, plant, sensor, metrics) gain, so a loop whose plug-ins all lack a block form stays on the per-run path
+(noise, plant, sensor, metrics) gain, so a loop whose estimator lacks a block form stays on the per-run path
 unless asked (:func:`use_blocks`).
 """
 
@@ -59,10 +59,10 @@ def has_block_form(spec) -> bool:
 
 
 def use_blocks(spec) -> bool:
-    """Whether the engine runs ``spec`` in blocks by default: where the estimator or the controller, the dear
-    stages, have their block forms (the others then run lane by lane)."""
-    _, e, c = native_forms(spec)
-    return e or c
+    """Whether the engine runs ``spec`` in blocks by default: where the estimator has its block form. An
+    estimator run lane by lane costs more in a block than alone (its work for B runs crowds the cache: pi + gsf
+    0.71x, pi + ekf-load 0.89x in benchmarks/closed_loop.py), a controller about the same or less (lqg 1.09x)."""
+    return native_forms(spec)[1]
 
 
 def _lane_plant(step):

@@ -13,6 +13,7 @@ wrapped to (-pi, pi] after each update. The normalised innovation squared ``r' S
 from __future__ import annotations
 
 import math
+from functools import cache
 from typing import NamedTuple
 
 import numpy as np
@@ -24,7 +25,22 @@ from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Estimator
 from pmsm.transforms import wrap_angle
 
-__all__ = ["EKF", "EKFParams", "apply_A", "ekf_predict", "ekf_scratch", "ekf_update", "jacobian_terms", "predict4"]
+__all__ = [
+    "EKF",
+    "EKFParams",
+    "apply_A",
+    "block_update",
+    "ekf_block_predict",
+    "ekf_block_update",
+    "ekf_predict",
+    "ekf_scratch",
+    "ekf_update",
+    "jacobian_sc",
+    "jacobian_terms",
+    "predict4",
+    "predict4_lane",
+    "sincos_rows",
+]
 
 
 class EKFParams(NamedTuple):
@@ -178,68 +194,96 @@ def ekf_block_init(p: EKFParams, x0, P0, Y0, XH, PH, streams):
     return np.empty(B), np.empty(B), np.empty((4, 4, B)), np.empty((4, 2, B))
 
 
+@inline_kernel
+def predict4_lane(co: Coeffs, Q, J, XH, PH, T, U, b: int, s: float, c: float, T_L: float) -> None:
+    """Run ``b`` of a block: :func:`predict4`'s arithmetic on ``XH[:4, b]``, ``PH[:4, :4, b]`` (``s, c`` the
+    sine and cosine of the old angle, ``J`` :func:`jacobian_sc` there); the whole of ``PH[:, :, b]`` is
+    symmetrised, as :func:`predict4` does."""
+    xp = g_sc(co, XH[0, b], XH[1, b], XH[2, b], XH[3, b], s, c, U[0, b], U[1, b], T_L)
+    for j in range(4):
+        t0, t1, t2, t3 = apply_A(co, J, PH[0, j, b], PH[1, j, b], PH[2, j, b], PH[3, j, b])
+        T[0, j, b] = t0
+        T[1, j, b] = t1
+        T[2, j, b] = t2
+        T[3, j, b] = t3
+    for i in range(4):
+        r0, r1, r2, r3 = apply_A(co, J, T[i, 0, b], T[i, 1, b], T[i, 2, b], T[i, 3, b])
+        PH[i, 0, b] = r0 + Q[i, 0]
+        PH[i, 1, b] = r1 + Q[i, 1]
+        PH[i, 2, b] = r2 + Q[i, 2]
+        PH[i, 3, b] = r3 + Q[i, 3]
+    n = PH.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (PH[i, j, b] + PH[j, i, b])
+            PH[i, j, b] = v
+            PH[j, i, b] = v
+    XH[0, b], XH[1, b], XH[2, b], XH[3, b] = xp
+
+
+@inline_kernel
+def sincos_rows(X, row: int, S, C) -> None:
+    """``S, C`` = the sine and cosine of ``X[row, :]`` (the C library's, as the single step calls them)."""
+    for b in range(X.shape[1]):
+        S[b] = math.sin(X[row, b])
+        C[b] = math.cos(X[row, b])
+
+
 @kernel
 def ekf_block_predict(p: EKFParams, XH, PH, W, U) -> None:
-    """Block form of :func:`ekf_predict` (the arithmetic of :func:`predict4`, run by run)."""
+    """Block form of :func:`ekf_predict`, run by run."""
     co = p.co
-    Q = p.Q
     S, C, T, _ = W
-    B = XH.shape[1]
-    for b in range(B):
-        S[b] = math.sin(XH[3, b])
-        C[b] = math.cos(XH[3, b])
-    for b in range(B):
+    sincos_rows(XH, 3, S, C)
+    for b in range(XH.shape[1]):
         J = jacobian_sc(co, XH[0, b], XH[1, b], XH[2, b], S[b], C[b])
-        xp = g_sc(co, XH[0, b], XH[1, b], XH[2, b], XH[3, b], S[b], C[b], U[0, b], U[1, b], 0.0)
-        for j in range(4):
-            T[0, j, b], T[1, j, b], T[2, j, b], T[3, j, b] = apply_A(
-                co, J, PH[0, j, b], PH[1, j, b], PH[2, j, b], PH[3, j, b]
+        predict4_lane(co, p.Q, J, XH, PH, T, U, b, S[b], C[b], 0.0)
+
+
+@cache
+def block_update(n: int):
+    """Block form of :func:`ekf_update` for ``n`` states, compiled with ``n`` a constant (the loops unroll):
+    ``(p, XH, PH, W, Y, NIS)``, the same Joseph-form arithmetic run by run; ``W`` holds ``T`` (n, n, B) and
+    ``K`` (n, 2, B) as its last two entries."""
+
+    @kernel
+    def update(p, XH, PH, W, Y, NIS) -> None:
+        R = p.R
+        T = W[-2]
+        K = W[-1]
+        B = XH.shape[1]
+        for b in range(B):
+            s00, s01, s10, s11, _ = inv2(
+                PH[0, 0, b] + R[0, 0], PH[0, 1, b] + R[0, 1], PH[1, 0, b] + R[1, 0], PH[1, 1, b] + R[1, 1]
             )
-        for i in range(4):
-            r0, r1, r2, r3 = apply_A(co, J, T[i, 0, b], T[i, 1, b], T[i, 2, b], T[i, 3, b])
-            PH[i, 0, b] = r0 + Q[i, 0]
-            PH[i, 1, b] = r1 + Q[i, 1]
-            PH[i, 2, b] = r2 + Q[i, 2]
-            PH[i, 3, b] = r3 + Q[i, 3]
-        for i in range(4):
-            for j in range(i + 1, 4):
-                v = 0.5 * (PH[i, j, b] + PH[j, i, b])
-                PH[i, j, b] = v
-                PH[j, i, b] = v
-        XH[0, b], XH[1, b], XH[2, b], XH[3, b] = xp
+            r0 = Y[0, b] - XH[0, b]
+            r1 = Y[1, b] - XH[1, b]
+            NIS[b] = r0 * (s00 * r0 + s01 * r1) + r1 * (s10 * r0 + s11 * r1)
+            for i in range(n):
+                k0 = PH[i, 0, b] * s00 + PH[i, 1, b] * s10
+                k1 = PH[i, 0, b] * s01 + PH[i, 1, b] * s11
+                XH[i, b] += k0 * r0 + k1 * r1
+                K[i, 0, b] = k0
+                K[i, 1, b] = k1
+            for i in range(n):
+                for j in range(n):
+                    T[i, j, b] = PH[i, j, b] - K[i, 0, b] * PH[0, j, b] - K[i, 1, b] * PH[1, j, b]
+            for i in range(n):
+                a0 = K[i, 0, b] * R[0, 0] + K[i, 1, b] * R[1, 0]
+                a1 = K[i, 0, b] * R[0, 1] + K[i, 1, b] * R[1, 1]
+                for j in range(i, n):
+                    v = T[i, j, b] - T[i, 0, b] * K[j, 0, b] - T[i, 1, b] * K[j, 1, b]
+                    v += a0 * K[j, 0, b]  # the single step's order: ((T - TK0 - TK1) + a0 K0) + a1 K1
+                    v += a1 * K[j, 1, b]
+                    PH[i, j, b] = v
+                    PH[j, i, b] = v
+        for b in range(B):
+            XH[3, b] = wrap_angle(XH[3, b])
+
+    return update
 
 
-@kernel
-def ekf_block_update(p: EKFParams, XH, PH, W, Y, NIS) -> None:
-    """Block form of :func:`ekf_update` for 4 states (the same Joseph-form arithmetic, run by run)."""
-    R = p.R
-    _, _, T, K = W
-    B = XH.shape[1]
-    for b in range(B):
-        s00, s01, s10, s11, _ = inv2(
-            PH[0, 0, b] + R[0, 0], PH[0, 1, b] + R[0, 1], PH[1, 0, b] + R[1, 0], PH[1, 1, b] + R[1, 1]
-        )
-        r0 = Y[0, b] - XH[0, b]
-        r1 = Y[1, b] - XH[1, b]
-        NIS[b] = r0 * (s00 * r0 + s01 * r1) + r1 * (s10 * r0 + s11 * r1)
-        for i in range(4):
-            k0 = PH[i, 0, b] * s00 + PH[i, 1, b] * s10
-            k1 = PH[i, 0, b] * s01 + PH[i, 1, b] * s11
-            XH[i, b] += k0 * r0 + k1 * r1
-            K[i, 0, b] = k0
-            K[i, 1, b] = k1
-        for i in range(4):
-            for j in range(4):
-                T[i, j, b] = PH[i, j, b] - K[i, 0, b] * PH[0, j, b] - K[i, 1, b] * PH[1, j, b]
-        for i in range(4):
-            a0 = K[i, 0, b] * R[0, 0] + K[i, 1, b] * R[1, 0]
-            a1 = K[i, 0, b] * R[0, 1] + K[i, 1, b] * R[1, 1]
-            for j in range(i, 4):
-                v = T[i, j, b] - T[i, 0, b] * K[j, 0, b] - T[i, 1, b] * K[j, 1, b] + a0 * K[j, 0, b] + a1 * K[j, 1, b]
-                PH[i, j, b] = v
-                PH[j, i, b] = v
-    for b in range(B):
-        XH[3, b] = wrap_angle(XH[3, b])
+ekf_block_update = block_update(4)
 
 
 @kernel

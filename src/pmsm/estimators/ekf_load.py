@@ -35,7 +35,17 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.estimators.ekf import apply_A, ekf_scratch, ekf_update, jacobian_terms, predict4
+from pmsm.estimators.ekf import (
+    apply_A,
+    block_update,
+    ekf_scratch,
+    ekf_update,
+    jacobian_sc,
+    jacobian_terms,
+    predict4,
+    predict4_lane,
+    sincos_rows,
+)
 from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Estimator
@@ -144,6 +154,61 @@ def ekf_load_aux(p: EKFLoadParams, ws, out) -> None:
     out[2] = math.nan
 
 
+@kernel
+def ekf_load_block_init(p: EKFLoadParams, x0, P0, Y0, XH, PH, streams):
+    """Block form of :func:`ekf_load_init`: returns ``(S, C, X5 (5, B), P5 (5, 5, B), T, K)``."""
+    B = XH.shape[1]
+    X5 = np.empty((5, B))
+    P5 = np.empty((5, 5, B))
+    for b in range(B):
+        x, P = load_prior(p, x0, P0)
+        for i in range(5):
+            X5[i, b] = x[i]
+            for j in range(5):
+                P5[i, j, b] = P[i, j]
+    _publish4_block(X5, P5, XH, PH)
+    return np.empty(B), np.empty(B), X5, P5, np.empty((5, 5, B)), np.empty((5, 2, B))
+
+
+@inline_kernel
+def _publish4_block(X5, P5, XH, PH) -> None:
+    for b in range(XH.shape[1]):
+        for i in range(4):
+            XH[i, b] = X5[i, b]
+            for j in range(4):
+                PH[i, j, b] = P5[i, j, b]
+
+
+_update5 = block_update(5)
+
+
+@kernel
+def ekf_load_block_step(p: EKFLoadParams, XH, PH, W, U, Y, NIS) -> None:
+    """Block form of :func:`ekf_load_step`: :func:`ekf_load_predict`'s arithmetic run by run, then the EKF's
+    block update on 5 states."""
+    co = p.co
+    l = co.load
+    S, C, X5, P5, T, _ = W
+    sincos_rows(X5, 3, S, C)
+    for b in range(X5.shape[1]):
+        J = jacobian_sc(co, X5[0, b], X5[1, b], X5[2, b], S[b], C[b])
+        s = P5[4, 4, b]
+        c0, c1, c2, c3 = apply_A(co, J, P5[0, 4, b], P5[1, 4, b], P5[2, 4, b], P5[3, 4, b])
+        predict4_lane(co, p.Q, J, X5, P5, T, U, b, S[b], C[b], X5[4, b])
+        for j, cj in ((0, c0), (1, c1), (3, c3)):
+            v = P5[2, j, b] - l * cj
+            P5[2, j, b] = v
+            P5[j, 2, b] = v
+        P5[2, 2, b] += l * (l * s - 2.0 * c2)
+        P5[0, 4, b] = P5[4, 0, b] = c0
+        P5[1, 4, b] = P5[4, 1, b] = c1
+        P5[2, 4, b] = P5[4, 2, b] = c2 - l * s
+        P5[3, 4, b] = P5[4, 3, b] = c3
+        P5[4, 4, b] = s + p.q_load
+    _update5(p, X5, P5, W, Y, NIS)
+    _publish4_block(X5, P5, XH, PH)
+
+
 OPTIONS = ("q_load", "P0_load")
 
 EKF_LOAD = Estimator(
@@ -155,4 +220,6 @@ EKF_LOAD = Estimator(
     nees_start=0,
     options=OPTIONS,
     aux=ekf_load_aux,
+    block_init=ekf_load_block_init,
+    block_step=ekf_load_block_step,
 )
