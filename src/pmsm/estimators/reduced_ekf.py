@@ -27,7 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.jit import kernel
+from pmsm.estimators.ekf import sincos_rows
+from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import inv2
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Estimator
@@ -61,17 +62,12 @@ def reduced_init(p: ReducedEKFParams, x0, P0, y0, xh, Ph, st):
     return 0  # no work arrays
 
 
-@kernel
-def reduced_step(p: ReducedEKFParams, xh, Ph, ws, u, y) -> float:
+@inline_kernel
+def _update_sc(p: ReducedEKFParams, i_a, i_b, w, th, s, c, p00, p01, p11, u0, u1, y0, y1):
+    """Update ``[omega_t, theta_t]`` with ``z_{t+1}`` (``s, c`` of ``th``): ``(w, th, p00, p01, p11, nis)``."""
     co = p.co
-    w = xh[2]
-    th = xh[3]
-    p00, p01, p11 = Ph[2, 2], Ph[2, 3], Ph[3, 3]
-    # --- update [omega_t, theta_t] with z_{t+1}
-    s = math.sin(th)
-    c = math.cos(th)
-    z0 = y[0] - co.a * xh[0] - co.c * u[0]
-    z1 = y[1] - co.a * xh[1] - co.c * u[1]
+    z0 = y0 - co.a * i_a - co.c * u0
+    z1 = y1 - co.a * i_b - co.c * u1
     r0 = z0 - co.b * w * s
     r1 = z1 + co.b * w * c
     C00, C01 = co.b * s, co.b * w * c
@@ -109,15 +105,18 @@ def reduced_step(p: ReducedEKFParams, xh, Ph, ws, u, y) -> float:
     p00 = T00 * M00 + T01 * M01 + KR00 * K00 + KR01 * K01
     p01 = T00 * M10 + T01 * M11 + KR00 * K10 + KR01 * K11
     p11 = T10 * M10 + T11 * M11 + KR10 * K10 + KR11 * K11
-    # --- predict with model (8) driven by the measured currents y_t
-    s = math.sin(th)
-    c = math.cos(th)
-    ia = xh[0]
-    ib = xh[1]
+    return w, th, p00, p01, p11, nis
+
+
+@inline_kernel
+def _predict_sc(p: ReducedEKFParams, i_a, i_b, w, th, s, c, p00, p01, p11):
+    """Predict with model (8) driven by the measured currents (``s, c`` of ``th``): ``(w, th, n00, n01, n11)``
+    with ``th`` not yet wrapped."""
+    co = p.co
     A00 = co.d
-    A01 = -co.e * (ib * s + ia * c)
+    A01 = -co.e * (i_b * s + i_a * c)
     A10 = co.dt
-    w_next = co.d * w + co.e * (ib * c - ia * s)
+    w_next = co.d * w + co.e * (i_b * c - i_a * s)
     th_next = th + co.dt * w
     # A P A' + Q_red + G R G'
     g0 = -co.e * s
@@ -128,15 +127,73 @@ def reduced_step(p: ReducedEKFParams, xh, Ph, ws, u, y) -> float:
     n00 = AP00 * A00 + AP01 * A01 + p.Q_red[0, 0] + GRG
     n01 = AP00 * A10 + AP01 + p.Q_red[0, 1]
     n11 = A10 * (A10 * p00 + p01) + (A10 * p01 + p11) + p.Q_red[1, 1]
+    return w_next, th_next, n00, n01, n11
+
+
+@kernel
+def reduced_step(p: ReducedEKFParams, xh, Ph, ws, u, y) -> float:
+    th = xh[3]
+    w, th, p00, p01, p11, nis = _update_sc(
+        p, xh[0], xh[1], xh[2], th, math.sin(th), math.cos(th), Ph[2, 2], Ph[2, 3], Ph[3, 3], u[0], u[1], y[0], y[1]
+    )
+    w, th, n00, n01, n11 = _predict_sc(p, xh[0], xh[1], w, th, math.sin(th), math.cos(th), p00, p01, p11)
     Ph[2, 2] = n00
     Ph[2, 3] = n01
     Ph[3, 2] = n01
     Ph[3, 3] = n11
     xh[0] = y[0]
     xh[1] = y[1]
-    xh[2] = w_next
-    xh[3] = wrap_angle(th_next)
+    xh[2] = w
+    xh[3] = wrap_angle(th)
     return nis
+
+
+@kernel
+def reduced_block_init(p: ReducedEKFParams, x0, P0, Y0, XH, PH, streams):
+    """Block form of :func:`reduced_init`; returns scratch for the angle's sine and cosine (B,)."""
+    B = XH.shape[1]
+    for b in range(B):
+        XH[0, b] = Y0[0, b]
+        XH[1, b] = Y0[1, b]
+        XH[2, b] = x0[2]
+        XH[3, b] = wrap_angle(x0[3])
+        for i in range(4):
+            for j in range(4):
+                PH[i, j, b] = P0[i, j] if i >= 2 and j >= 2 else 0.0
+    return np.empty(B), np.empty(B)
+
+
+@kernel
+def reduced_block_step(p: ReducedEKFParams, XH, PH, W, U, Y, NIS) -> None:
+    """Block form of :func:`reduced_step`, run by run (update, then prediction, each after its sines)."""
+    S, C = W
+    B = XH.shape[1]
+    sincos_rows(XH, 3, S, C)
+    for b in range(B):
+        w, th, p00, p01, p11, NIS[b] = _update_sc(
+            p, XH[0, b], XH[1, b], XH[2, b], XH[3, b], S[b], C[b], PH[2, 2, b], PH[2, 3, b], PH[3, 3, b],
+            U[0, b], U[1, b], Y[0, b], Y[1, b],
+        )  # fmt: skip
+        XH[2, b] = w
+        XH[3, b] = th
+        PH[2, 2, b] = p00
+        PH[2, 3, b] = p01
+        PH[3, 3, b] = p11
+    sincos_rows(XH, 3, S, C)
+    for b in range(B):
+        w, th, n00, n01, n11 = _predict_sc(
+            p, XH[0, b], XH[1, b], XH[2, b], XH[3, b], S[b], C[b], PH[2, 2, b], PH[2, 3, b], PH[3, 3, b]
+        )
+        PH[2, 2, b] = n00
+        PH[2, 3, b] = n01
+        PH[3, 2, b] = n01
+        PH[3, 3, b] = n11
+        XH[0, b] = Y[0, b]
+        XH[1, b] = Y[1, b]
+        XH[2, b] = w
+        XH[3, b] = th
+    for b in range(B):
+        XH[3, b] = wrap_angle(XH[3, b])
 
 
 REDUCED_EKF = Estimator(
@@ -146,4 +203,6 @@ REDUCED_EKF = Estimator(
     step=reduced_step,
     make_params=make_params,
     nees_start=2,
+    block_init=reduced_block_init,
+    block_step=reduced_block_step,
 )
