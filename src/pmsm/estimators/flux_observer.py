@@ -155,23 +155,69 @@ def flux_init(p: FluxObserverParams, x0, P0, y0, xh, Ph, st):
     return ws
 
 
+@inline_kernel
+def _observe_sc(p: FluxObserverParams, xa, xb, ya, yb, u0, u1, y0, y1) -> tuple[float, float, float]:
+    """The flux observer's step on scalars, with ``u_t``, the stored ``y_t`` and the new ``y_{t+1}``: returns
+    the new flux estimate and the angle ``phi`` it gives."""
+    co = p.co
+    Ls = co.Ls
+    ea = xa - Ls * ya
+    eb = xb - Ls * yb
+    corr = 0.5 * p.gamma * (co.Psi_pm * co.Psi_pm - (ea * ea + eb * eb))
+    xa += co.dt * (u0 - co.Rs * ya + corr * ea)
+    xb += co.dt * (u1 - co.Rs * yb + corr * eb)
+    return xa, xb, math.atan2(xb - Ls * y1, xa - Ls * y0)
+
+
 @kernel
 def flux_step(p: FluxObserverParams, xh, Ph, ws, u, y) -> float:
     """Observer step with ``u_t`` and the stored ``y_t``, angle from ``y_{t+1}``, then the PLL; NIS is NaN."""
-    co = p.co
-    Ls = co.Ls
-    ea = ws[W_XA] - Ls * ws[W_YA]
-    eb = ws[W_XB] - Ls * ws[W_YB]
-    corr = 0.5 * p.gamma * (co.Psi_pm * co.Psi_pm - (ea * ea + eb * eb))
-    ws[W_XA] += co.dt * (u[0] - co.Rs * ws[W_YA] + corr * ea)
-    ws[W_XB] += co.dt * (u[1] - co.Rs * ws[W_YB] + corr * eb)
-    phi = math.atan2(ws[W_XB] - Ls * y[1], ws[W_XA] - Ls * y[0])
+    ws[W_XA], ws[W_XB], phi = _observe_sc(p, ws[W_XA], ws[W_XB], ws[W_YA], ws[W_YB], u[0], u[1], y[0], y[1])
     ws[W_PHI] = phi
-    ws[W_TH], ws[W_OM] = pll_update(p.kp, p.ki, co.dt, ws[W_TH], ws[W_OM], phi)
+    ws[W_TH], ws[W_OM] = pll_update(p.kp, p.ki, p.co.dt, ws[W_TH], ws[W_OM], phi)
     ws[W_YA] = y[0]
     ws[W_YB] = y[1]
     _publish(p, ws, y, xh, Ph)
     return math.nan
+
+
+@kernel
+def flux_block_init(p: FluxObserverParams, x0, P0, Y0, XH, PH, streams):
+    """Block form of :func:`flux_init`: the runs' work arrays as the rows of one (B, 7) array."""
+    B = XH.shape[1]
+    WS = np.empty((B, 7))
+    xh = np.empty(4)
+    Ph = np.empty((4, 4))
+    y = np.empty(2)
+    for b in range(B):
+        y[0] = Y0[0, b]
+        y[1] = Y0[1, b]
+        WS[b] = flux_init(p, x0, P0, y, xh, Ph, streams)
+        for i in range(4):
+            XH[i, b] = xh[i]
+            for j in range(4):
+                PH[i, j, b] = Ph[i, j]
+    return WS
+
+
+@kernel
+def flux_block_step(p: FluxObserverParams, XH, PH, WS, U, Y, NIS) -> None:
+    """Block form of :func:`flux_step`, run by run."""
+    dt = p.co.dt
+    for b in range(XH.shape[1]):
+        ws = WS[b]
+        ws[W_XA], ws[W_XB], phi = _observe_sc(
+            p, ws[W_XA], ws[W_XB], ws[W_YA], ws[W_YB], U[0, b], U[1, b], Y[0, b], Y[1, b]
+        )
+        ws[W_PHI] = phi
+        ws[W_TH], ws[W_OM] = pll_update(p.kp, p.ki, dt, ws[W_TH], ws[W_OM], phi)
+        ws[W_YA] = Y[0, b]
+        ws[W_YB] = Y[1, b]
+        XH[0, b] = Y[0, b]
+        XH[1, b] = Y[1, b]
+        XH[2, b] = ws[W_OM]
+        XH[3, b] = ws[W_TH]
+        NIS[b] = math.nan
 
 
 FLUX_OBSERVER = Estimator(
@@ -183,4 +229,6 @@ FLUX_OBSERVER = Estimator(
     nees_start=2,
     options=("gamma", "pll_bandwidth", "pll_damping", "var_omega", "var_theta"),
     covariance=False,
+    block_init=flux_block_init,
+    block_step=flux_block_step,
 )
