@@ -84,6 +84,7 @@ def main() -> None:
     args = ap.parse_args()
     clock = time.thread_time if args.cpu_time else time.perf_counter
     B = args.block
+    notes: list[str] = []
     single = bench_single("pi", args.steps)
     rows = [
         "| measurement | figure |",
@@ -101,8 +102,9 @@ def main() -> None:
         ]
     for pair in [p for p in args.ratios.split(",") if p]:
         c, e = pair.split(":")
-        a = bench_batch(args.ratio_runs, args.steps, threads=1, block_size=1, controller=c, estimator=e)
-        b = bench_batch(args.ratio_runs, args.steps, threads=1, block_size=B, controller=c, estimator=e)
+        kw = {"threads": 1, "controller": c, "estimator": e, "repeats": 3}
+        a = bench_batch(args.ratio_runs, args.steps, block_size=1, **kw)
+        b = bench_batch(args.ratio_runs, args.steps, block_size=B, **kw)
         ra, rb = a["steps_per_s"], b["steps_per_s"]
         rows.append(
             f"| `{c}` + `{e}`{lanes(c, e)}, {args.ratio_runs} runs, 1 thread | per-run {ra / 1e6:.2f} M, "
@@ -110,7 +112,8 @@ def main() -> None:
         )
     sizes = [int(s) for s in args.block_sizes.split(",") if s]
     if sizes:
-        figs = [bench_batch(args.ratio_runs, args.steps, threads=1, block_size=s)["steps_per_s"] for s in sizes]
+        one = {"threads": 1, "repeats": 3}
+        figs = [bench_batch(args.ratio_runs, args.steps, block_size=s, **one)["steps_per_s"] for s in sizes]
         rows.append(
             "| `pi` + `ekf`, 1 thread, by block size | "
             + ", ".join(f"{s}: {f / 1e6:.2f} M" for s, f in zip(sizes, figs, strict=True))
@@ -122,6 +125,14 @@ def main() -> None:
         f"| floor of a block's run-step, 1 thread: 6 normals + 3 sin/cos pairs, scalar | {floor['normals_ns']:.1f} + "
         f"{floor['sincos_ns']:.1f} ns = at most {1e3 / ns:.1f} M steps/s per thread |"
     )
+    if args.batch_runs > 0:
+        ceiling = 1e9 / ns * block["threads"]
+        notes.append(
+            f"Blocks: PI + EKF batched runs {block['steps_per_s'] / per_run['steps_per_s']:.2f}x the per-run path "
+            f"(target 6x, 4e7 steps/s). The floor alone caps a block at {ceiling / 1e6:.1f} M steps/s on "
+            f"{block['threads']} threads ({ceiling / per_run['steps_per_s']:.1f}x the per-run path) while the noise "
+            "and the sines stay the C library's scalar calls, which every stored result depends on bit for bit."
+        )
     for e in args.estimators.split(","):
         for c in [c for c in args.controllers.split(",") if c]:
             sps = bench_single(c, args.steps, estimator=e, clock=clock)
@@ -153,6 +164,7 @@ def main() -> None:
             )
     timer = "thread CPU time" if args.cpu_time else "wall time"
     text = "\n".join(rows) + f"\n\nMachine: {machine()}; single trajectories timed by {timer}, best of 3."
+    text += "".join(f"\n\n{n}" for n in notes)
     print(text)
     if args.update_readme:
         replace_block("README.md", "bench", text)

@@ -68,17 +68,23 @@ def bench_batch(
     block_size: int = BLOCK,
     controller: str = "pi",
     estimator: str = "ekf",
+    repeats: int = 1,
 ) -> dict[str, float]:
     """Steps per second of a batch of ``runs`` trajectories on ``threads`` threads (default: all), in blocks of
-    ``block_size`` runs (1: the per-run path)."""
+    ``block_size`` runs (1: the per-run path); the best of ``repeats``."""
     dt = 125e-6
     threads = threads or default_threads()
     kw = {"controller": controller, "estimator": estimator, "threads": threads, "block_size": block_size}
     run_study(_SCENARIO, runs=threads, horizon_s=4 * dt, **kw)
-    t0 = time.perf_counter()
-    res = run_study(_SCENARIO, runs=runs, horizon_s=steps * dt, chunk_size=max(runs, 1), **kw)
-    wall = time.perf_counter() - t0
-    return {"steps_per_s": float(res.per_run["steps"].sum()) / wall, "wall_s": wall, "threads": threads}
+    best = {"steps_per_s": 0.0}
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        res = run_study(_SCENARIO, runs=runs, horizon_s=steps * dt, chunk_size=max(runs, 1), seed=r, **kw)
+        wall = time.perf_counter() - t0
+        sps = float(res.per_run["steps"].sum()) / wall
+        if sps > best["steps_per_s"]:
+            best = {"steps_per_s": sps, "wall_s": wall, "threads": threads}
+    return best
 
 
 @kernel
