@@ -230,6 +230,7 @@ def test_bench_json(capsys):
     assert set(rec["controllers"]) == {"lqg"} and set(rec["controllers"]["lqg"]) == {"ekf", "gsf"}
     assert all(sps > 0 for sps in rec["controllers"]["lqg"].values())
     assert {"single_steps_per_s", "batch_steps_per_s", "batch_runs", "batch_steps_per_run"} <= set(rec)
+    assert rec["batch_per_run_path_steps_per_s"] > 0
     assert rec["batch_runs"] == 4 and rec["batch_steps_per_run"] == 200 and rec["single_steps_per_s"] > 0
 
 

@@ -653,7 +653,8 @@ def bench_cmd(
     ] = "ekf,gsf",
     as_json: Annotated[bool, typer.Option("--json", help="print only a JSON object on stdout")] = False,
 ) -> None:
-    """Closed-loop steps per second (plant + EKF + PI): one trajectory on one thread, and a batch on all cores."""
+    """Closed-loop steps per second (plant + EKF + PI): one trajectory on one thread, and a batch on all cores
+    (in blocks of runs, and one run after another)."""
     from pmsm.simulation import MAX_STEPS, study_memory
 
     _check_count("--batch-runs", batch_runs, 1)
@@ -664,10 +665,12 @@ def bench_cmd(
     from pmsm.bench import bench_batch, bench_single
 
     single = bench_single("pi", steps)
+    per_run = bench_batch(batch_runs, steps, block_size=1)
     batch = bench_batch(batch_runs, steps)
     result = {
         "single_steps_per_s": single,
         "batch_steps_per_s": batch["steps_per_s"],
+        "batch_per_run_path_steps_per_s": per_run["steps_per_s"],
         "batch_runs": batch_runs,
         "batch_steps_per_run": steps,
         "batch_wall_s": batch["wall_s"],
@@ -680,7 +683,9 @@ def bench_cmd(
     typer.echo(f"single trajectory (1 thread, plant + EKF + PI): {single / 1e6:.2f} M steps/s")
     typer.echo(
         f"batch {batch_runs} runs x {steps} steps on {batch['threads']} threads: "
-        f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.2f} s"
+        f"{batch['steps_per_s'] / 1e6:.2f} M steps/s, {batch['wall_s']:.2f} s in blocks of runs "
+        f"({batch['steps_per_s'] / per_run['steps_per_s']:.2f}x the per-run path's "
+        f"{per_run['steps_per_s'] / 1e6:.2f} M)"
     )
     for c, by_est in result["controllers"].items():
         for e, sps in by_est.items():
