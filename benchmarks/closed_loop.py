@@ -61,8 +61,9 @@ def main() -> None:
     ap.add_argument("--block-sizes", default="8,16,32,64,128", help="block sizes swept on one thread ('' skips)")
     ap.add_argument(
         "--ratios",
-        default="pi:ekf,oracle:ekf,pi:gsf,lqg:ekf,cautious:ekf,dual:ekf",
-        help="controller:estimator loops compared per-run against block on one thread",
+        default="pi:ekf,oracle:ekf,pi:ekf-load,pi:reduced-ekf,pi:flux-observer,pi:ekf:continuous,pi:gsf,lqg:ekf,"
+        "cautious:ekf,dual:ekf",
+        help="controller:estimator[:scenario] loops compared per-run against block on one thread",
     )
     ap.add_argument("--ratio-runs", type=int, default=256, help="runs of each one-thread comparison")
     ap.add_argument("--controllers", default="pi,oracle")
@@ -101,13 +102,17 @@ def main() -> None:
             f"(**{block['steps_per_s'] / per_run['steps_per_s']:.2f}x** the per-run path) |",
         ]
     for pair in [p for p in args.ratios.split(",") if p]:
-        c, e = pair.split(":")
+        c, e, *sc = pair.split(":")
         kw = {"threads": 1, "controller": c, "estimator": e, "repeats": 3}
+        where = ""
+        if sc:
+            kw["scenario"] = sc[0]
+            where = f" on the `{sc[0]}` truth"
         a = bench_batch(args.ratio_runs, args.steps, block_size=1, **kw)
         b = bench_batch(args.ratio_runs, args.steps, block_size=B, **kw)
         ra, rb = a["steps_per_s"], b["steps_per_s"]
         rows.append(
-            f"| `{c}` + `{e}`{lanes(c, e)}, {args.ratio_runs} runs, 1 thread | per-run {ra / 1e6:.2f} M, "
+            f"| `{c}` + `{e}`{lanes(c, e)}{where}, {args.ratio_runs} runs, 1 thread | per-run {ra / 1e6:.2f} M, "
             f"blocks of {B} {rb / 1e6:.2f} M steps/s (**{rb / ra:.2f}x**) |"
         )
     sizes = [int(s) for s in args.block_sizes.split(",") if s]

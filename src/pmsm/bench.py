@@ -69,17 +69,18 @@ def bench_batch(
     controller: str = "pi",
     estimator: str = "ekf",
     repeats: int = 1,
+    scenario: str = _SCENARIO,
 ) -> dict[str, float]:
     """Steps per second of a batch of ``runs`` trajectories on ``threads`` threads (default: all), in blocks of
     ``block_size`` runs (1: the per-run path); the best of ``repeats``."""
     dt = 125e-6
     threads = threads or default_threads()
     kw = {"controller": controller, "estimator": estimator, "threads": threads, "block_size": block_size}
-    run_study(_SCENARIO, runs=threads, horizon_s=4 * dt, **kw)
+    run_study(scenario, runs=threads, horizon_s=4 * dt, **kw)
     best = {"steps_per_s": 0.0}
     for r in range(repeats):
         t0 = time.perf_counter()
-        res = run_study(_SCENARIO, runs=runs, horizon_s=steps * dt, chunk_size=max(runs, 1), seed=r, **kw)
+        res = run_study(scenario, runs=runs, horizon_s=steps * dt, chunk_size=max(runs, 1), seed=r, **kw)
         wall = time.perf_counter() - t0
         sps = float(res.per_run["steps"].sum()) / wall
         if sps > best["steps_per_s"]:

@@ -30,6 +30,7 @@ unless asked (:func:`use_blocks`).
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 
@@ -65,6 +66,20 @@ def use_blocks(spec) -> bool:
     return native_forms(spec)[1]
 
 
+@kernel
+def _no_work(pp, B: int) -> int:
+    return 0
+
+
+@cache
+def _lane_plant_work(n_noise: int):
+    @kernel
+    def work(pp, B: int):
+        return np.empty(4), np.empty(2), np.empty(n_noise), np.empty(4)  # x, u, z, x_next of one run
+
+    return work
+
+
 def _lane_plant(step):
     """The block form of a plant from its single step, lane by lane (module docstring)."""
 
@@ -81,14 +96,6 @@ def _lane_plant(step):
             step(pp, x, u, T_L, z, xn)
             for i in range(4):
                 Xn[i, b] = xn[i]
-
-    return block_step
-
-
-def _native_plant(block):
-    @kernel
-    def block_step(pp, X, U, T_L, Z, Xn, lane):
-        block(pp, X, U, T_L, Z, Xn)
 
     return block_step
 
@@ -211,8 +218,12 @@ def compile_blocks(spec):
     """
     pl, es, ct, ideal = spec
     native_p, native_e, native_c = native_forms(spec)
-    plant_step = _native_plant(pl.block_step) if native_p else _lane_plant(pl.step)
+    plant_step = pl.block_step if native_p else _lane_plant(pl.step)
     n_noise = max(pl.n_noise, 6)
+    if not native_p:
+        plant_init = _lane_plant_work(n_noise)
+    else:
+        plant_init = _no_work if pl.block_init is None else pl.block_init
     est_init, est_step = (es.block_init, es.block_step) if native_e else _lane_estimator(es.init, es.step)
     nees_start = es.nees_start
     has_cov = es.covariance
@@ -246,7 +257,7 @@ def compile_blocks(spec):
         alive = np.ones(B, dtype=np.bool_)
         steps = np.full(B, n_steps, dtype=np.int64)
         est_streams = np.empty(B, dtype=np.uint64)
-        lane = (np.empty(4), np.empty(2), np.empty(n_noise), np.empty(4))  # a lane-by-lane plant's scratch
+        pw = plant_init(pp, B)
         for b in range(B):
             # truth x_0 ~ N(x0, P0) and the first sample y_0, from the run's own stream as in the per-run path
             st[0] = new_stream(seed, runs[b], PLANT)[0]
@@ -292,7 +303,7 @@ def compile_blocks(spec):
                     e0, e1 = dead_time_error(ap.U_dt, X[0, b], X[1, b])
                     UA[0, b] += e0
                     UA[1, b] += e1
-            plant_step(pp, X, UA, T_L, Z, Xn, lane)
+            plant_step(pp, X, UA, T_L, Z, Xn, pw)
             for b in range(B):
                 X[0, b] = Xn[0, b]
                 X[1, b] = Xn[1, b]

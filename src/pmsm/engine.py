@@ -110,7 +110,7 @@ def kernels(spec: LoopSpec) -> Kernels:
     """
     p, e, c, ideal = spec
     key = (p.step, p.n_noise, e.init, e.step, e.aux, e.nees_start, e.covariance, c.init, c.step, ideal)
-    key += (p.block_step, e.block_init, e.block_step, c.block_init, c.block_step)
+    key += (p.block_step, p.block_init, e.block_init, e.block_step, c.block_init, c.block_step)
     if key not in _KERNELS:
         _KERNELS[key] = _compile(spec)
     return _KERNELS[key]

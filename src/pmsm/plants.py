@@ -64,7 +64,7 @@ def euler_ab_step(p: PlantParams, x, u, T_L, z, x_next) -> None:
 
 
 @kernel
-def euler_ab_block_step(p: PlantParams, X, U, T_L, Z, Xn) -> None:
+def euler_ab_block_step(p: PlantParams, X, U, T_L, Z, Xn, W) -> None:
     """Block form of :func:`euler_ab_step`, run by run."""
     co = p.co
     F = p.F_Q
@@ -160,6 +160,66 @@ def continuous_step(p: ContinuousParams, x, u, T_L, z, x_next) -> None:
     _add_process_noise(p.F_Q, z, x_next)
 
 
+# rows of the continuous plant's block work: the integration state, the sample's sine and cosine, k1..k4
+_A, _B, _W, _D, _S0, _C0, _K1, _K2, _K3, _K4 = 0, 1, 2, 3, 4, 5, 6, 10, 14, 18
+
+
+@kernel
+def continuous_block_init(p: ContinuousParams, B: int):
+    return np.empty((22, B))
+
+
+@inline_kernel
+def _stage(co, W, U, T_L: float, b: int, h: float, k_in: int, k_out: int, f: float) -> None:
+    """One RK4 stage of run ``b``: ``k_out = f(state + f h k_in)`` (:func:`continuous_step`'s expressions)."""
+    s, c = _rotated(W[_S0, b], W[_C0, b], W[_D, b] + f * h * W[k_in + 3, b])
+    k = _f_sc(
+        co, W[_A, b] + f * h * W[k_in, b], W[_B, b] + f * h * W[k_in + 1, b], W[_W, b] + f * h * W[k_in + 2, b],
+        s, c, U[0, b], U[1, b], T_L,
+    )  # fmt: skip
+    for i in range(4):
+        W[k_out + i, b] = k[i]
+
+
+@kernel
+def continuous_block_step(p: ContinuousParams, X, U, T_L, Z, Xn, W) -> None:
+    """Block form of :func:`continuous_step`: each RK4 stage of all the block's runs in turn (the runs' stages
+    overlap in the core), the same arithmetic run by run."""
+    co = p.co
+    h = co.dt / p.n_sub
+    B = X.shape[1]
+    for b in range(B):
+        W[_A, b] = X[0, b]
+        W[_B, b] = X[1, b]
+        W[_W, b] = X[2, b]
+        W[_D, b] = 0.0
+        W[_S0, b] = math.sin(X[3, b])
+        W[_C0, b] = math.cos(X[3, b])
+    for _ in range(p.n_sub):
+        for b in range(B):
+            s, c = _rotated(W[_S0, b], W[_C0, b], W[_D, b])
+            k = _f_sc(co, W[_A, b], W[_B, b], W[_W, b], s, c, U[0, b], U[1, b], T_L)
+            for i in range(4):
+                W[_K1 + i, b] = k[i]
+        for b in range(B):
+            _stage(co, W, U, T_L, b, h, _K1, _K2, 0.5)
+        for b in range(B):
+            _stage(co, W, U, T_L, b, h, _K2, _K3, 0.5)
+        for b in range(B):
+            _stage(co, W, U, T_L, b, h, _K3, _K4, 1.0)
+        for b in range(B):
+            for i in range(4):
+                W[i, b] += h / 6.0 * (W[_K1 + i, b] + 2.0 * W[_K2 + i, b] + 2.0 * W[_K3 + i, b] + W[_K4 + i, b])
+    F = p.F_Q
+    for b in range(B):
+        Xn[0, b] = W[_A, b]
+        Xn[1, b] = W[_B, b]
+        Xn[2, b] = W[_W, b]
+        Xn[3, b] = X[3, b] + W[_D, b]
+        for i in range(4):
+            Xn[i, b] += F[i, 0] * Z[0, b] + F[i, 1] * Z[1, b] + F[i, 2] * Z[2, b] + F[i, 3] * Z[3, b]
+
+
 EULER_AB = Plant(
     "euler-ab",
     "the seed's Euler alpha-beta model (3) with N(0, Q) process noise",
@@ -176,4 +236,6 @@ CONTINUOUS = Plant(
     continuous_step,
     make_continuous_params,
     options=("n_sub",),
+    block_step=continuous_block_step,
+    block_init=continuous_block_init,
 )

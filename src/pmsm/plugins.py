@@ -32,7 +32,8 @@ out ``[component, run]``: ``X`` (4, B), ``U`` (2, B), ``Z`` (n_noise, B), ``XH``
 block step must do, run by run, exactly the arithmetic of the single step (tests/test_blocks.py checks every
 registered plug-in that has one, bit for bit); a loop whose plug-ins all have one runs in blocks::
 
-    Plant.block_step(pp, X, U, T_L, Z, X_next)
+    Plant.block_init(pp, B) -> W                # optional: the block's scratch (None: W is 0)
+    Plant.block_step(pp, X, U, T_L, Z, X_next, W)
     Estimator.block_init(ep, x0, P0, Y0, XH, PH, streams) -> W  # streams (B,) uint64: each run's ESTIMATOR
                                                 # stream state; W: the block's work (scratch), any tuple
     Estimator.block_step(ep, XH, PH, W, U, Y, NIS)  # NIS (B,) written
@@ -72,7 +73,8 @@ class Plant:
     make_params: Callable[..., tuple]  # (plant config, **options) -> params
     n_noise: int = 6
     options: tuple[str, ...] = ()  # keyword options of make_params, set by the scenario's truth
-    block_step: Any = None  # the block form of ``step`` (None: the plant runs on the per-run path only)
+    block_step: Any = None  # the block form of ``step`` (None: the plant runs lane by lane from ``step``)
+    block_init: Any = None  # (pp, B) -> the block form's scratch; None: it needs none
 
 
 @dataclass(frozen=True)
