@@ -459,12 +459,14 @@ def test_ctrl_c_says_interrupted_and_what_was_kept(tmp_path):
 
 
 def _one_message(rc: int, err: str) -> str:
-    """Exit code 130 and one message line; any line before it is a progress line (a log gets one per 10 s)."""
+    """Exit code 130 and one message line; any line before it is a progress line (a log gets one per 10 s: on a
+    busy machine the first chunk can take that long)."""
     import re
 
     lines = err.splitlines()
     assert rc == 130 and err.endswith("\n") and "Traceback" not in err, (rc, err)
-    assert all(re.match(r"^seed-ptheta-1 pi/ekf: \d+/200000, ", line) for line in lines[:-1]), err
+    progress = r"^(study compare|seed-ptheta-1 pi/ekf): \d+/200000[ ,]"
+    assert all(re.match(progress, line) for line in lines[:-1]), err
     return lines[-1]
 
 
