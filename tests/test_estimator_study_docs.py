@@ -74,31 +74,40 @@ def test_reading_quotes_the_stored_figures(records):
     def wd(sc, e):
         return r[(sc, e)]["study_wrong_direction"]
 
-    assert all(x["runs"] == 500 for x in records if x["estimator"] != "mpf") and "500 runs per cell" in text
-    assert {eff(easy, e) for e in ("ekf", "srekf", "ukf", "gsf")} == {"1.01"}
-    assert f"`gsf` 1.01, `mpf` {eff(easy, 'mpf')}, the reduced EKF {eff(easy, 'reduced-ekf')}" in text
-    assert {eff(easy, e, "theta") for e in ("ekf", "srekf", "ukf", "gsf")} == {"1.34"} and "1.34 above it" in text
+    assert all(x["runs"] == 2000 for x in records if x["estimator"] != "mpf") and "2,000 runs per cell" in text
+    assert all(r[(s, "mpf")]["runs"] == (2000 if s.startswith("seed-") else 500) for s, _ in r)
+    assert "`mpf` 500 off the seed's scenarios" in text
+    assert {eff(easy, e) for e in ("ekf", "srekf", "ukf", "gsf")} == {"1.00"}
+    assert f"`gsf` 1.00, `mpf` {eff(easy, 'mpf')}, the reduced EKF {eff(easy, 'reduced-ekf')}" in text
+    assert {eff(easy, e, "theta") for e in ("ekf", "srekf", "ukf", "gsf")} == {"1.37"} and "1.37 above it" in text
     ekf = r[(easy, "ekf")]
-    assert f"angle RMSE ({ekf['rmse_theta']:.4f} rad) equals" in text and f"({ekf['rmse_theta_riccati']:.4f})" in text
+    assert f"angle RMSE ({ekf['rmse_theta']:.4f} rad) equals" in text
+    assert f"({ekf['rmse_theta_riccati']:.4f}, within two standard errors)" in text
     assert abs(ekf["rmse_theta"] - ekf["rmse_theta_riccati"]) < 2 * ekf["rmse_theta_se"]
     assert f"`gsf` {eff(mid, 'gsf')} and {eff(hard, 'gsf')}, `mpf` {eff(mid, 'mpf')} and {eff(hard, 'mpf')}" in text
     assert all(wd(s, e) == 0 for s in (mid, hard) for e in ("gsf", "mpf"))
     assert all(3.8 < r[(s, "gsf")]["study_nees_mean"] < 4.2 for s in (mid, hard))
     assert f"rises to {eff(mid, 'ekf')} and {eff(hard, 'ekf')} with {wd(mid, 'ekf')} and {wd(hard, 'ekf')} runs" in text
+    assert "of 2,000 backwards (its square root" in text
     for s in (mid, hard):  # the square root turns the same runs backwards, and its losses agree to rounding
         a, b = (pq.read_table(STORE / f"{s}__{e}.runs.parquet") for e in ("ekf", "srekf"))
         np.testing.assert_array_equal(a["wrong_direction"].to_numpy(), b["wrong_direction"].to_numpy())
         np.testing.assert_allclose(a["loss"].to_numpy(), b["loss"].to_numpy(), rtol=1e-6)
-    assert f"`P_theta = 1` ({eff(mid, 'ukf')})" in text and f"`P_theta = 10` ({wd(hard, 'ukf')} of 500" in text
-    assert f"full one there ({eff(hard, 'reduced-ekf')}, {wd(hard, 'reduced-ekf')} run backwards)" in text
+    assert f"`P_theta = 1` ({eff(mid, 'ukf')})" in text and f"`P_theta = 10` ({wd(hard, 'ukf')} of 2,000" in text
+    red = r[(hard, "reduced-ekf")]
+    assert f"full one there ({eff(hard, 'reduced-ekf')}, {wd(hard, 'reduced-ekf')} runs backwards" in text
+    assert f"against the EKF's {wd(hard, 'ekf')}: the intervals overlap" in text
+    lo, hi = red["study_wrong_direction_ci95"]
+    assert lo < r[(hard, "ekf")]["study_wrong_direction_rate"] < hi
     assert f"{r[(easy, 'flux-observer')]['efficiency_omega']:.0f} times the bound" in text
-    assert f"turns {wd(mid, 'flux-observer')} and {wd(hard, 'flux-observer')} of 500 runs" in text
+    assert f"turns {wd(mid, 'flux-observer')} and {wd(hard, 'flux-observer')} of 2,000 runs" in text
     for sc in ("load-step", "load-step-2"):
         assert wd(sc, "flux-observer") == 0
         assert all(wd(sc, e) == r[(sc, e)]["runs"] for e in ("ekf", "srekf", "ukf", "gsf", "mpf", "reduced-ekf"))
     assert f"`ekf-load` is {eff(easy, 'ekf-load')} times the bound" in text
     assert (
-        wd("load-constant", "gsf-load") == 0 and f"(`ekf-load` loses {wd('load-constant', 'ekf-load')} of 500)" in text
+        wd("load-constant", "gsf-load") == 0
+        and f"(`ekf-load` loses {wd('load-constant', 'ekf-load')} of 2,000)" in text
     )
     assert (
         f"at {_bench_us('pi', 'gsf'):.2f} us per step against the particle filter's {_bench_us('pi', 'mpf'):.2f} us"
