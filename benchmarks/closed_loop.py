@@ -86,6 +86,7 @@ def main() -> None:
     clock = time.thread_time if args.cpu_time else time.perf_counter
     B = args.block
     notes: list[str] = []
+    bench_single("pi", args.steps, trajectories=32)  # warm-up, discarded: a core fresh from idle runs slow at first
     single = bench_single("pi", args.steps)
     rows = [
         "| measurement | figure |",
