@@ -58,15 +58,24 @@ def test_the_fast_path_plug_ins_have_block_forms():
     assert {"ekf"} <= set(BLOCK_ESTIMATORS)
     assert {"pi", "oracle"} <= set(BLOCK_CONTROLLERS)
     assert {"euler-ab"} <= set(BLOCK_PLANTS)
-    # blocks by default where the estimator has its block form
-    assert kernels(LoopSpec(PLANTS["continuous"], ESTIMATORS["ekf"], CONTROLLERS["pi"])).prefer_blocks
+    # blocks by default where the estimator and the controller have their block forms
+    assert kernels(LoopSpec(PLANTS["salient-dq"], ESTIMATORS["ekf"], CONTROLLERS["pi"])).prefer_blocks
     for e in [e for e in ESTIMATORS if e not in BLOCK_ESTIMATORS][:2]:
         assert not kernels(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[e], CONTROLLERS["pi"])).prefer_blocks
+    for c in [c for c in CONTROLLERS if c not in BLOCK_CONTROLLERS][:2]:
+        assert not kernels(LoopSpec(PLANTS["euler-ab"], ESTIMATORS["ekf"], CONTROLLERS[c])).prefer_blocks
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
-@pytest.mark.parametrize("estimator", BLOCK_ESTIMATORS)
-@pytest.mark.parametrize("controller", BLOCK_CONTROLLERS)
+# each estimator with a block form with PI on every scenario, and each controller with one on the EKF (every
+# pair would compile a block kernel per sensor model: minutes of CI for no new arithmetic)
+PAIRS = [(e, "pi") for e in BLOCK_ESTIMATORS] + [("ekf", c) for c in BLOCK_CONTROLLERS if c != "pi"]
+
+
+# the inverter and sensor stages are the engine's: checked once, with ekf + pi
+CASES = [(s, e, c) for e, c in PAIRS for s in SCENARIOS if s != "inverter" or (e, c) == ("ekf", "pi")]
+
+
+@pytest.mark.parametrize(("scenario", "estimator", "controller"), CASES)
 def test_block_path_equals_the_per_run_path(scenario, estimator, controller):
     ref = _study(scenario, estimator, controller, block_size=1, threads=1)
     assert ref.per_run["diverged"].sum() == 0

@@ -23,8 +23,8 @@ stage for the whole block; any other is run *lane by lane* from its single step,
 it: each run's belief, state and input are copied into contiguous scratch, the single step is called with that
 run's own work (the estimator's tuple from its ``init``, a row of controller state), and the results copied
 back. Lane mode is bit for bit the per-run path by construction; it gains only what the block's shared stages
-(noise, plant, sensor, metrics) gain, so a loop whose estimator lacks a block form stays on the per-run path
-unless asked (:func:`use_blocks`).
+(noise, plant, sensor, metrics) gain, so a loop whose estimator or controller lacks a block form stays on the
+per-run path unless asked (:func:`use_blocks`).
 """
 
 from __future__ import annotations
@@ -60,10 +60,12 @@ def has_block_form(spec) -> bool:
 
 
 def use_blocks(spec) -> bool:
-    """Whether the engine runs ``spec`` in blocks by default: where the estimator has its block form. An
-    estimator run lane by lane costs more in a block than alone (its work for B runs crowds the cache: pi + gsf
-    0.71x, pi + ekf-load 0.89x in benchmarks/closed_loop.py), a controller about the same or less (lqg 1.09x)."""
-    return native_forms(spec)[1]
+    """Whether the engine runs ``spec`` in blocks by default: where the estimator and the controller have their
+    block forms. Run lane by lane, an estimator costs more in a block than alone (its work for B runs crowds the
+    cache: pi + gsf 0.82x in benchmarks/closed_loop.py) and a controller gains nothing (lqg 0.96x), so those
+    loops stay on the per-run path (same results) unless a block size is asked for."""
+    _, e, c = native_forms(spec)
+    return e and c
 
 
 @kernel
