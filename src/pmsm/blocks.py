@@ -37,6 +37,7 @@ import numpy as np
 from pmsm.engine import LOCK_ANGLE, LOCK_MIN_S, LOCK_START_S
 from pmsm.inverter import dead_time_error, limit
 from pmsm.jit import inline_kernel, kernel
+from pmsm.linalg import chol_solve_quad
 from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
 from pmsm.sensor import ideal_reading, reading
 from pmsm.transforms import wrap_angle
@@ -183,34 +184,6 @@ def _lane_controller(init, step):
     return block_init, block_step
 
 
-@inline_kernel
-def _nees_lane(PH, E, b: int, start: int, L, w) -> float:
-    """``e' P^-1 e`` of run ``b`` over ``[start:, start:]`` (:func:`pmsm.linalg.chol_solve_quad`'s LDL'
-    arithmetic, in the same order); NaN if that block is not positive definite. ``L`` (4, 4), ``w`` (4,):
-    scratch."""
-    ok = True
-    for j in range(start, 4):
-        dj = PH[j, j, b]
-        for k in range(start, j):
-            dj -= L[j, k] * L[j, k] * L[k, k]
-        ok = ok and dj > 0.0
-        L[j, j] = dj
-        inv = 1.0 / dj
-        for i in range(j + 1, 4):
-            s = PH[i, j, b]
-            for k in range(start, j):
-                s -= L[i, k] * L[j, k] * L[k, k]
-            L[i, j] = s * inv
-    q = 0.0
-    for i in range(start, 4):
-        s = E[i, b]
-        for k in range(start, i):
-            s -= L[i, k] * w[k]
-        w[i] = s
-        q += s * s / L[i, i]
-    return q if ok else math.nan
-
-
 def compile_blocks(spec):
     """Compile the block kernel of one plug-in combination (plug-ins without a block form run lane by lane):
 
@@ -251,6 +224,9 @@ def compile_blocks(spec):
         E = np.empty((4, B))
         L = np.empty((4, 4))
         wv = np.empty(4)
+        xh1 = np.empty(4)
+        Ph1 = np.empty((4, 4))
+        err1 = np.empty(4)
         CW = np.zeros((cw_size, B))
         acc = np.zeros((8, B))  # J_w, J_u, se_w, se_th, s_nees, s_nis, tail, ref_tail
         n_nees = np.zeros(B, dtype=np.int64)
@@ -340,7 +316,10 @@ def compile_blocks(spec):
                 acc[2, b] += E[2, b] * E[2, b] if on else 0.0
                 acc[3, b] += E[3, b] * E[3, b] if on else 0.0
                 if has_cov:
-                    q = _nees_lane(PH, E, b, nees_start, L, wv)
+                    _lane_in(XH, PH, b, xh1, Ph1)  # the run's covariance, contiguous, for the per-run solve
+                    for i in range(4):
+                        err1[i] = E[i, b]
+                    q = chol_solve_quad(Ph1, err1, nees_start, L, wv)
                     use = on and math.isfinite(q)
                     acc[4, b] += q if use else 0.0
                     n_nees[b] += 1 if use else 0
