@@ -7,8 +7,9 @@ zero-check branches slow the small-matrix code.
 No fast-math: strict IEEE arithmetic costs nothing measurable here (benchmarks/closed_loop.py), keeps
 results independent of how a plug-in is inlined, and keeps ``isfinite`` checks alive (``reassoc`` with
 ``nsz`` lets LLVM fold ``isfinite(a + b)`` to true; tests/test_engine.py pins that the check works).
-numba's on-disk cache is keyed on each module's source, not on these settings: after changing them,
-delete the ``*.nbi``/``*.nbc`` files under ``src/pmsm/**/__pycache__``.
+numba's on-disk cache is keyed on the sources (each kernel's entries are dropped when any file of the package
+changes, :func:`_key_data_files`), not on these settings: after changing them, delete the ``*.nbi``/``*.nbc``
+files under ``src/pmsm/**/__pycache__``.
 
 Closures on disk. The engine compiles one closed loop per combination of plug-ins, as a closure over their
 kernels. numba caches a closure under a hash of its cells, in which a kernel appears with a per-process
@@ -116,6 +117,10 @@ def _key_data_files(dispatcher) -> None:
     cache_file = getattr(cache, "_cache_file", None)
     if type(cache_file) is IndexDataCacheFile:
         cache_file.__class__ = _KeyedDataFile
+        # numba keeps a kernel's entries while its own file is unchanged, but its machine code contains the
+        # kernels it calls from other modules: edit one of those and the cache would serve the old program (seen
+        # here: dual.py's step kept the Riccati kernel lqg.py had replaced). The package's digest joins the stamp.
+        cache_file._source_stamp = (cache_file._source_stamp, _package_digest())
 
 
 def kernel(fn=None, **options):
