@@ -75,3 +75,97 @@ def test_dlq_gain_rejects_bad_arguments():
         dlq_gain(A, B, Xi, np.array([[0.0]]), 5)
     with pytest.raises(ValueError, match="inconsistent shapes"):
         dlq_gain(A, B, np.eye(2), U, 5)
+
+
+# --- the unrolled kernels of the controllers (pmsm.controllers.riccati_unrolled) ---------------------------
+
+
+def _unrolled_cases():
+    from pmsm.controllers import cautious, lqg, riccati_unrolled
+
+    return [
+        ("lqg", riccati_unrolled.riccati_lqg, lqg.PATTERN),
+        ("cautious", riccati_unrolled.riccati_cautious, cautious.PATTERN),
+    ]
+
+
+def test_unrolled_module_is_generated_from_the_patterns():
+    from pathlib import Path
+
+    from pmsm.controllers import riccati_unrolled
+    from pmsm.controllers.lq import unrolled_module_source
+
+    assert Path(riccati_unrolled.__file__).read_text() == unrolled_module_source(), "run python -m pmsm.controllers.lq"
+
+
+@pytest.mark.parametrize("case", [0, 1], ids=["lqg", "cautious"])
+def test_unrolled_kernel_is_the_loop_kernel_bit_for_bit(case):
+    """Random problems of the controller's pattern, with entries the pattern allows set to +-0 at random (the
+    loop kernel skips those terms, the unrolled one adds +-0), time-invariant and with a varying preview."""
+    _, unrolled, (a_nz, b_nz, col) = _unrolled_cases()[case]
+    a_nz, b_nz = np.array(a_nz), np.array(b_nz)
+    n, m = b_nz.shape
+    loop = riccati_kernel(n, m)
+    rng = np.random.default_rng(11 + case)
+    for trial in range(60):
+        A = rng.normal(size=(n, n)) * a_nz
+        A[a_nz & (rng.random((n, n)) < 0.15)] = rng.choice([0.0, -0.0])
+        B = rng.normal(size=(n, m)) * b_nz
+        R = rng.normal(size=(n, n))
+        Xi = R @ R.T * (rng.random() < 0.5) + np.diag(rng.random(n) * (rng.random(n) < 0.5))
+        Q = rng.normal(size=(m, m))
+        U = Q @ Q.T + 0.1 * np.eye(m)
+        h = int(rng.choice([1, 2, 10, 25]))
+        aff = NO_AFF
+        if trial % 2:
+            aff = rng.normal(size=(h, n)) * a_nz[:, col]
+        got = [np.full((m, n), np.nan), np.full((m, n), np.nan), np.full((n, n), np.nan), np.full((n, n), np.nan)]
+        want = [np.full_like(a, np.nan) for a in got]
+        w_got = np.zeros(riccati_work_size(n, m))
+        w_want = np.zeros(riccati_work_size(n, m))
+        unrolled(A, B, Xi, U, h, *got, w_got, aff)
+        loop(A, B, Xi, U, h, *want, w_want, aff, col)
+        for g, w, name in zip(got, want, ("L", "K", "S_1", "S_0"), strict=True):
+            assert np.all(np.isfinite(w))
+            np.testing.assert_array_equal(g, w, err_msg=f"trial {trial}: {name}")
+        G = slice(2 * n * m, 2 * n * m + m * m)
+        np.testing.assert_array_equal(w_got[G], w_want[G])  # G_0, which the dual controller reads
+
+
+def test_patterns_hold_every_zero_of_the_controllers_models():
+    """The entries a PATTERN marks zero are exactly zero in the models lqg.py and cautious.py build, at random
+    beliefs, with a constant request and with one that changes within the horizon (the affine columns)."""
+    from pmsm.controllers import cautious, lqg
+    from pmsm.params import DriveConfig
+
+    cfg = DriveConfig()
+    rng = np.random.default_rng(5)
+    pl = lqg.make_params(cfg)
+    pc = cautious.make_params(cfg)
+    a5, b5 = np.array(lqg.PATTERN[0]), np.array(lqg.PATTERN[1])
+    a7, b7 = np.array(cautious.PATTERN[0]), np.array(cautious.PATTERN[1])
+    assert not np.any(pl.B[~b5]) and not np.any(pc.B[~b7])
+    for trial in range(40):
+        xh = rng.normal(size=4) * [2.0, 2.0, 20.0, 3.0]
+        R = rng.normal(size=(4, 4))
+        Ph = R @ R.T * rng.choice([1e-4, 1.0, 10.0])
+        ref = np.full(200, rng.normal() * 20.0)
+        if trial % 2:
+            ref[3:] = rng.normal() * 20.0
+        ws = np.zeros(lqg.lq_work_size(pl))
+        lqg.ce_action(pl, ws, xh, ref, 0)
+        assert not np.any(ws[lqg._A].reshape(5, 5)[~a5])
+        if trial % 2:
+            assert not np.any(lqg.preview_work(ws, pl.h, 5)[:, ~a5[:, 4]])
+        wc = np.zeros(cautious.CAUTIOUS_WORK + pc.lq.h * 7)
+        _, _, aff = cautious.cautious_setup(pc, wc, xh, Ph, ref, 0)
+        assert not np.any(wc[cautious._A].reshape(7, 7)[~a7])
+        assert aff.shape[0] == (pc.lq.h if trial % 2 else 0)
+        assert not np.any(aff[:, ~a7[:, 4]])
+
+
+def test_unrolled_source_rejects_unsupported_shapes():
+    from pmsm.controllers.lq import pattern, unrolled_source
+
+    with pytest.raises(ValueError, match="m <= 2"):
+        unrolled_source("k", pattern("11", "11"), pattern("111", "111"), 0)

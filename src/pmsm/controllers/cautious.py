@@ -53,7 +53,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.controllers.lq import riccati_kernel, riccati_work_size
+from pmsm.controllers.lq import pattern, riccati_work_size
 from pmsm.controllers.lqg import (
     N_U,
     N_Z,
@@ -68,6 +68,7 @@ from pmsm.controllers.lqg import (
     preview_is_constant,
     preview_work,
 )
+from pmsm.controllers.riccati_unrolled import riccati_cautious
 from pmsm.jit import kernel
 from pmsm.params import DriveConfig
 from pmsm.plugins import Controller
@@ -92,7 +93,14 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -
     return CautiousParams(lq, B)
 
 
-_riccati = riccati_kernel(N_C, N_U)
+#: Zero pattern of the 7-state problem (:func:`cautious_setup`: the mean of the hypotheses' models, whose affine
+#: column 4 a varying preview replaces, and the accumulators), from which the unrolled kernel is generated.
+PATTERN = (
+    pattern("1011100", "0111100", "1111100", "0011100", "0000100", "1000010", "0100001"),
+    pattern("10", "01", "00", "00", "00", "00", "00"),
+    4,
+)
+_riccati = riccati_cautious
 
 # work-array layout: hypotheses' 5x5 models | A~ (7x7) | Xi (7x7) | z~^(j) | E z~_{t+1} | L | K | S_1 | S_0 | scratch
 _AI = slice(0, N_NODES * N_Z * N_Z)
@@ -216,7 +224,7 @@ def cautious_step(p: CautiousParams, ws, xh, Ph, x, ref, t, u) -> None:
     K = ws[_K].reshape(N_U, N_C)
     _riccati(
         ws[_A].reshape(N_C, N_C), p.B, ws[_XI].reshape(N_C, N_C), lq.Upsilon, lq.h, ws[_L].reshape(N_U, N_C), K,
-        ws[_S1].reshape(N_C, N_C), ws[_S0].reshape(N_C, N_C), ws[_RW], aff, 4,
+        ws[_S1].reshape(N_C, N_C), ws[_S0].reshape(N_C, N_C), ws[_RW], aff,
     )  # fmt: skip
     ud, uq = gain_action(K, ws[_Z1])
     apply_dq(lq.co, c, s, ud, uq, u)

@@ -51,7 +51,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.controllers.lq import riccati_kernel, riccati_work_size
+from pmsm.controllers.lq import pattern, riccati_work_size
+from pmsm.controllers.riccati_unrolled import riccati_lqg
 from pmsm.inverter import saturate
 from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs, DriveConfig, coeffs
@@ -131,7 +132,10 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -
     return lq_params(config, v, h)
 
 
-_riccati = riccati_kernel(N_Z, N_U)
+#: Zero pattern of the d-q LQ problem (:func:`hypothesis_model`, whose affine column 4 a varying preview replaces;
+#: ``B~`` acts on the currents only), from which :mod:`pmsm.controllers.riccati_unrolled` is generated.
+PATTERN = (pattern("10111", "01111", "11111", "00111", "00001"), pattern("10", "01", "00", "00", "00"), 4)
+_riccati = riccati_lqg
 
 # work-array layout: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | Riccati scratch (G_0 at RW_G)
 _A = slice(0, 25)
@@ -298,7 +302,7 @@ def ce_action(p: LQParams, ws, xh, ref, t: int) -> tuple[float, float, float, fl
     K = ws[_K].reshape(N_U, N_Z)
     _riccati(
         A, p.B, p.Xi, p.Upsilon, p.h, ws[_L].reshape(N_U, N_Z), K, ws[_S1].reshape(N_Z, N_Z),
-        ws[_S0].reshape(N_Z, N_Z), ws[_RW], aff, 4,
+        ws[_S0].reshape(N_Z, N_Z), ws[_RW], aff,
     )  # fmt: skip
     ud, uq = gain_action(K, z1)
     return ud, uq, c, s
