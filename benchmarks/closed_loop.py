@@ -22,7 +22,7 @@ import platform
 import time
 from pathlib import Path
 
-from pmsm.bench import bench_batch, bench_floor, bench_single
+from pmsm.bench import bench_batch, bench_floor, bench_riccati, bench_single
 from pmsm.engine import BLOCK, LoopSpec
 from pmsm.estimators import ESTIMATORS
 from pmsm.report import replace_block
@@ -66,6 +66,8 @@ def main() -> None:
         help="controller:estimator[:scenario] loops compared per-run against block on one thread",
     )
     ap.add_argument("--ratio-runs", type=int, default=256, help="runs of each one-thread comparison")
+    ap.add_argument("--lq-batch", default="lqg,cautious,dual", help="LQ controllers timed in a batch on all threads")
+    ap.add_argument("--lq-batch-runs", type=int, default=512)
     ap.add_argument("--controllers", default="pi,oracle")
     ap.add_argument("--estimators", default="ekf,gsf,mpf,flux-observer", help="estimators to time the controllers with")
     ap.add_argument(
@@ -124,6 +126,26 @@ def main() -> None:
             "| `pi` + `ekf`, 1 thread, by block size | "
             + ", ".join(f"{s}: {f / 1e6:.2f} M" for s, f in zip(sizes, figs, strict=True))
             + " steps/s |"
+        )
+    for name, (loop, unrolled) in bench_riccati().items():
+        rows.append(
+            f"| Riccati recursion of `{name}` (10 stages), 1 thread | loop kernel {loop:.2f} us, unrolled "
+            f"{unrolled:.2f} us (**{loop / unrolled:.2f}x**) |"
+        )
+    lq_target = 1.5e6
+    lq_figs = []
+    for c in [c for c in args.lq_batch.split(",") if c]:
+        r = bench_batch(args.lq_batch_runs, args.steps, controller=c, block_size=1)
+        lq_figs.append(f"{c} {r['steps_per_s'] / 1e6:.2f} M")
+        rows.append(
+            f"| `{c}` + `ekf` batch {args.lq_batch_runs} runs x {args.steps} steps, {r['threads']} threads | "
+            f"{r['steps_per_s'] / 1e6:.2f} M steps/s (target {lq_target / 1e6:.1f} M) |"
+        )
+    if lq_figs:
+        notes.append(
+            f"LQ controllers: batched on all threads {', '.join(lq_figs)} steps/s against the target "
+            f"{lq_target / 1e6:.1f} M; the recursion itself is the Riccati rows' unrolled figure, the rest of a "
+            "step is the controller's setup (linearisation, sigma points), the estimator and the plant."
         )
     floor = bench_floor(B)
     ns = floor["normals_ns"] + floor["sincos_ns"]

@@ -119,17 +119,22 @@ def test_unrolled_kernel_is_the_loop_kernel_bit_for_bit(case):
         aff = NO_AFF
         if trial % 2:
             aff = rng.normal(size=(h, n)) * a_nz[:, col]
-        got = [np.full((m, n), np.nan), np.full((m, n), np.nan), np.full((n, n), np.nan), np.full((n, n), np.nan)]
-        want = [np.full_like(a, np.nan) for a in got]
-        w_got = np.zeros(riccati_work_size(n, m))
+        want = [np.full((m, n), np.nan), np.full((m, n), np.nan), np.full((n, n), np.nan), np.full((n, n), np.nan)]
         w_want = np.zeros(riccati_work_size(n, m))
-        unrolled(A, B, Xi, U, h, *got, w_got, aff)
         loop(A, B, Xi, U, h, *want, w_want, aff, col)
-        for g, w, name in zip(got, want, ("L", "K", "S_1", "S_0"), strict=True):
+        # the unrolled kernel's matrices at offsets in one flat work array: A | L | K | S_1 | S_0 | G_0 | aff
+        sizes = [n * n, m * n, m * n, n * n, n * n, m * m, aff.size]
+        offs = np.concatenate([[0], np.cumsum(sizes)])
+        ws = np.full(offs[-1], np.nan)
+        ws[: n * n] = A.ravel()
+        ws[offs[6] :] = aff.ravel()
+        unrolled(ws, 0, B, Xi, U, h, *offs[1:6], offs[6] if aff.size else -1)
+        for i, (w, name) in enumerate(zip(want, ("L", "K", "S_1", "S_0"), strict=True)):
             assert np.all(np.isfinite(w))
-            np.testing.assert_array_equal(g, w, err_msg=f"trial {trial}: {name}")
+            got = ws[offs[i + 1] : offs[i + 2]].reshape(w.shape)
+            np.testing.assert_array_equal(got, w, err_msg=f"trial {trial}: {name}")
         G = slice(2 * n * m, 2 * n * m + m * m)
-        np.testing.assert_array_equal(w_got[G], w_want[G])  # G_0, which the dual controller reads
+        np.testing.assert_array_equal(ws[offs[5] : offs[6]], w_want[G])  # G_0, which the dual controller reads
 
 
 def test_patterns_hold_every_zero_of_the_controllers_models():
@@ -160,8 +165,10 @@ def test_patterns_hold_every_zero_of_the_controllers_models():
         wc = np.zeros(cautious.CAUTIOUS_WORK + pc.lq.h * 7)
         _, _, aff = cautious.cautious_setup(pc, wc, xh, Ph, ref, 0)
         assert not np.any(wc[cautious._A].reshape(7, 7)[~a7])
-        assert aff.shape[0] == (pc.lq.h if trial % 2 else 0)
-        assert not np.any(aff[:, ~a7[:, 4]])
+        assert (aff >= 0) == bool(trial % 2)
+        if trial % 2:
+            assert aff == wc.size - pc.lq.h * 7
+            assert not np.any(cautious.preview_work(wc, pc.lq.h, 7)[:, ~a7[:, 4]])
 
 
 def test_unrolled_source_rejects_unsupported_shapes():

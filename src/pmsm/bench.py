@@ -4,6 +4,7 @@
   are sequential), best of ``repeats``;
 - batch: ``runs`` trajectories spread over all threads, as a Monte Carlo study runs them, on the block path
   (:mod:`pmsm.blocks`, ``block_size`` runs advanced together) or, with ``block_size=1``, the per-run path;
+- Riccati: one 10-stage recursion of the LQ controllers' problems, loop kernel against the unrolled one;
 - floor: what every run-step of the block path must still do one run at a time, whatever the block: the six
   standard normals of the plant and sensor noise (Marsaglia's polar method, a rejection loop) and the three
   sine-cosine pairs of the loop (plant, estimator, controller), all scalar C-library calls.
@@ -26,7 +27,7 @@ from pmsm.jit import kernel
 from pmsm.rng import PLANT, new_stream, normals
 from pmsm.simulation import run_study
 
-__all__ = ["bench_batch", "bench_floor", "bench_single"]
+__all__ = ["bench_batch", "bench_floor", "bench_riccati", "bench_single"]
 
 _SCENARIO = "seed-ptheta-1"
 
@@ -130,4 +131,71 @@ def bench_floor(block: int = BLOCK, steps: int = 20000) -> dict[str, float]:
             fn(block, steps)
             best = min(best, time.perf_counter() - t0)
         out[name] = best / (block * steps) * 1e9
+    return out
+
+
+@kernel
+def _riccati_loop(ric, reps: int, A, B, Xi, U, h: int, L, K, S1, S0, work, aff) -> float:
+    acc = 0.0
+    for _ in range(reps):
+        ric(A, B, Xi, U, h, L, K, S1, S0, work, aff, 4)
+        acc += K[0, 0]
+    return acc
+
+
+@kernel
+def _riccati_unrolled(ric, reps: int, ws, B, Xi, U, h: int, m: int, n: int) -> float:
+    acc = 0.0
+    o = n * n  # ws: A | L | K | S_1 | S_0 | G_0
+    for _ in range(reps):
+        ric(ws, 0, B, Xi, U, h, o, o + m * n, o + 2 * m * n, o + 2 * m * n + n * n, o + 2 * m * n + 2 * n * n, -1)
+        acc += ws[o + m * n]
+    return acc
+
+
+def bench_riccati(reps: int = 100000) -> dict[str, tuple[float, float]]:
+    """Microseconds per recursion of the LQ controllers' problems (their models at one belief, the default
+    horizon), ``(loop kernel, unrolled kernel)`` for ``lqg`` (5 states, also dual's) and ``cautious`` (7)."""
+    from pmsm.controllers import cautious, lqg, riccati_unrolled
+    from pmsm.controllers.lq import NO_AFF, riccati_kernel, riccati_work_size
+    from pmsm.params import DriveConfig
+
+    cfg = DriveConfig()
+    xh = np.array([0.3, -0.2, 10.0, 1.0])
+    Ph = np.diag([0.01, 0.01, 1.0, 0.5])
+    ref = np.full(64, 10.0)
+    pl = lqg.make_params(cfg)
+    wl = np.zeros(lqg.lq_work_size(pl))
+    lqg.ce_action(pl, wl, xh, ref, 0)
+    pc = cautious.make_params(cfg)
+    wc = np.zeros(cautious.CAUTIOUS_WORK + pc.lq.h * cautious.N_C)
+    cautious.cautious_setup(pc, wc, xh, Ph, ref, 0)
+    cases = {
+        "lqg": (wl[lqg._A].reshape(5, 5), pl.B, pl.Xi, pl.Upsilon, pl.h, riccati_unrolled.riccati_lqg),
+        "cautious": (
+            wc[cautious._A].reshape(7, 7), pc.B, wc[cautious._XI].reshape(7, 7), pc.lq.Upsilon, pc.lq.h,
+            riccati_unrolled.riccati_cautious,
+        ),
+    }  # fmt: skip
+    out = {}
+    for name, (A, B, Xi, U, h, unrolled) in cases.items():
+        n, m = B.shape
+        args = (A, B, Xi, U, h, np.empty((m, n)), np.empty((m, n)), np.empty((n, n)), np.empty((n, n)))
+        work = np.zeros(riccati_work_size(n, m))
+        ws = np.zeros(n * n + 2 * m * n + 2 * n * n + m * m)
+        ws[: n * n] = A.ravel()
+        runs = (
+            (_riccati_loop, (riccati_kernel(n, m), *args, work, NO_AFF)),
+            (_riccati_unrolled, (unrolled, ws, B, Xi, U, h, m, n)),
+        )
+        figs = []
+        for timer, (ric, *rest) in runs:
+            timer(ric, 2, *rest)
+            best = math.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                timer(ric, reps, *rest)
+                best = min(best, time.perf_counter() - t0)
+            figs.append(best / reps * 1e6)
+        out[name] = (figs[0], figs[1])
     return out

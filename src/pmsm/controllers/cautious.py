@@ -66,6 +66,7 @@ from pmsm.controllers.lqg import (
     matvec_add,
     preview_columns,
     preview_is_constant,
+    preview_offset,
     preview_work,
 )
 from pmsm.controllers.riccati_unrolled import riccati_cautious
@@ -136,7 +137,8 @@ def angle_nodes(P: float) -> tuple[float, float, float]:
 @kernel
 def cautious_setup(p: CautiousParams, ws, xh, Ph, ref, t: int):
     """Mean model, uncertainty weights and averaged free prediction into ``ws``; returns ``cos, sin theta_hat``
-    and the affine columns of a varying preview (no rows when the request is constant over the horizon)."""
+    and where the affine columns of a varying preview start in ``ws`` (-1 when the request is constant over the
+    horizon)."""
     omega_bar = ref[t]
     lq = p.lq
     co = lq.co
@@ -200,15 +202,16 @@ def cautious_setup(p: CautiousParams, ws, xh, Ph, ref, t: int):
     Xi[6, 6] = W_cc
     z1[5] = co.e * (c * xh[0] + s_ * xh[1])
     z1[6] = co.e * (-s_ * xh[0] + c * xh[1])
-    aff = ws[:0].reshape(0, N_C)  # time-invariant
+    aff = -1  # time-invariant
     if not preview_is_constant(ref, t, lq.h):
         # stage k's affine column is linear in (omega_bar_k, omega_bar_k+1), so the mean model's is that of
         # the mean hypothesis; the free prediction moves by the change of the first stage's column
-        aff = preview_work(ws, lq.h, N_C)
-        preview_columns(co, m_s, m, ref, t, lq.h, aff)
+        aff = preview_offset(ws, lq.h, N_C)
+        cols = preview_work(ws, lq.h, N_C)
+        preview_columns(co, m_s, m, ref, t, lq.h, cols)
         for r in range(N_Z):
-            z1[r] += aff[0, r] - A[r, 4]
-            A[r, 4] = aff[0, r]
+            z1[r] += cols[0, r] - A[r, 4]
+            A[r, 4] = cols[0, r]
     return c, s_, aff
 
 
@@ -221,12 +224,11 @@ def cautious_init(p: CautiousParams, ws) -> None:
 def cautious_step(p: CautiousParams, ws, xh, Ph, x, ref, t, u) -> None:
     c, s, aff = cautious_setup(p, ws, xh, Ph, ref, t)
     lq = p.lq
-    K = ws[_K].reshape(N_U, N_C)
     _riccati(
-        ws[_A].reshape(N_C, N_C), p.B, ws[_XI].reshape(N_C, N_C), lq.Upsilon, lq.h, ws[_L].reshape(N_U, N_C), K,
-        ws[_S1].reshape(N_C, N_C), ws[_S0].reshape(N_C, N_C), ws[_RW], aff,
+        ws, _A.start, p.B, ws[_XI].reshape(N_C, N_C), lq.Upsilon, lq.h, _L.start, _K.start, _S1.start, _S0.start,
+        _RW.start + 2 * N_C * N_U, aff,
     )  # fmt: skip
-    ud, uq = gain_action(K, ws[_Z1])
+    ud, uq = gain_action(ws, _K.start, ws[_Z1])
     apply_dq(lq.co, c, s, ud, uq, u)
 
 

@@ -25,7 +25,8 @@ same order as here, so for finite inputs the result is bit for bit this kernel's
 skips because a factor is zero at run time adds ``x * 0 = +-0`` there, which leaves a sum unchanged (a sum
 that starts from ``+0`` is never ``-0``). Only where an entry is non-finite (a diverged run) may the two differ.
 The generated kernels are checked in (:mod:`pmsm.controllers.riccati_unrolled`, so numba caches them like any
-kernel) and a test regenerates them: ``python -m pmsm.controllers.lq`` rewrites the module.
+kernel) and a test regenerates them: ``python -m pmsm.controllers.lq`` rewrites the module. They take the
+controller's work array and offsets instead of array views (:func:`unrolled_source`).
 """
 
 from __future__ import annotations
@@ -265,9 +266,14 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
     """Source of :func:`riccati_kernel` unrolled for the zero patterns ``a_nz`` (n, n) and ``b_nz`` (n, m), m <= 2.
 
     ``a_nz[i][j]`` is False where ``A[i, j]`` is exactly zero for every model the kernel will see (in every
-    stage, the affine column ``col`` of a varying preview included); ``b_nz`` likewise for ``B``. The kernel has
-    :func:`riccati_kernel`'s signature less ``col`` (fixed here) and writes the same outputs; of ``work`` it
-    writes only ``G_0`` (at offset ``2 n m``, where the loop kernel leaves it).
+    stage, the affine column ``col`` of a varying preview included); ``b_nz`` likewise for ``B``.
+
+    Signature ``(ws, a0, B, Xi, Upsilon, h, l, k, s1, s0, g, aff)``. The matrices a controller builds per step
+    live in its flat work array ``ws``, row-major at the offsets given: ``A`` at ``a0``; the outputs ``L_0``
+    at ``l``, ``K`` at ``k``, ``S_1`` at ``s1``, ``S_0`` at ``s0``, ``G_0`` at ``g``; the ``(h, n)`` affine
+    columns of a varying preview at ``aff`` (``aff < 0``: the time-invariant ``A`` at every stage). Offsets
+    instead of views: each array view a step creates costs about 30 ns of reference counting, as much as
+    two stages of the recursion. ``B``, ``Xi`` and ``Upsilon`` are 2-D arrays, as for :func:`riccati_kernel`.
     """
     n, m = len(a_nz), len(b_nz[0])
     if m not in (1, 2) or len(b_nz) != n or any(len(r) != n for r in a_nz) or not 0 <= col < n:
@@ -284,12 +290,11 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
         for x, f in terms:
             out(f"{target} = {target} + {x} * {f}")
 
-    out(f"def {name}(A0, B, Xi, Upsilon, h, L, K, S_next, S, work, aff):", 0)
-    out("varying = aff.shape[0] > 0", 1)
+    out(f"def {name}(ws, a0, B, Xi, Upsilon, h, l, k, s1, s0, g, aff):", 0)
     for i in range(n):
         for j in range(n):
             if a_nz[i][j] and j != col:
-                out(f"a{i}_{j} = A0[{i}, {j}]", 1)
+                out(f"a{i}_{j} = ws[a0 + {i * n + j}]", 1)
     for i in range(n):
         for j in range(m):
             if b_nz[i][j]:
@@ -303,12 +308,13 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
     out("for stage in range(h):", 1)
     rows = [i for i in range(n) if a_nz[i][col]]
     if rows:
-        out("if varying:  # stage k = h - 1 - stage has its own affine column")
+        out("if aff >= 0:  # stage h - 1 - stage has its own affine column")
+        out(f"o = aff + (h - 1 - stage) * {n}", 3)
         for i in rows:
-            out(f"a{i}_{col} = aff[h - 1 - stage, {i}]", 3)
+            out(f"a{i}_{col} = ws[o + {i}]", 3)
         out("else:")
         for i in rows:
-            out(f"a{i}_{col} = A0[{i}, {col}]", 3)
+            out(f"a{i}_{col} = ws[a0 + {i * n + col}]", 3)
     out("# S_next = S")
     for i in range(n):
         for j in range(n):
@@ -359,18 +365,18 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
     out("# outputs: L_0, K = -G_0^-1 SB', S_1, S_0, G_0", 1)
     for i in range(m):
         for j in range(n):
-            out(f"L[{i}, {j}] = l{i}_{j}", 1)
+            out(f"ws[l + {i * n + j}] = l{i}_{j}", 1)
             out("t = 0.0", 1)
             for k in range(m):
                 out(f"t = t + q{i}_{k} * sb{j}_{k}", 1)
-            out(f"K[{i}, {j}] = -t", 1)
+            out(f"ws[k + {i * n + j}] = -t", 1)
     for i in range(n):
         for j in range(n):
-            out(f"S_next[{i}, {j}] = p{i}_{j}", 1)
-            out(f"S[{i}, {j}] = s{i}_{j}", 1)
+            out(f"ws[s1 + {i * n + j}] = p{i}_{j}", 1)
+            out(f"ws[s0 + {i * n + j}] = s{i}_{j}", 1)
     for i in range(m):
         for j in range(m):
-            out(f"work[{2 * n * m + i * m + j}] = g{i}_{j}", 1)
+            out(f"ws[g + {i * m + j}] = g{i}_{j}", 1)
     return "\n".join(lines) + "\n"
 
 

@@ -71,6 +71,7 @@ __all__ = [
     "lq_work_size",
     "preview_columns",
     "preview_is_constant",
+    "preview_offset",
     "preview_work",
 ]
 
@@ -99,8 +100,9 @@ def check_v(v: object) -> float:
     return float(v)
 
 
-#: The longest LQ horizon (samples, 0.125 s): the cost per step grows linearly with h, by 0.14 to 0.26 us per
-#: sample of horizon (docs/controllers.md), so h = 1000 already takes longer than the 125 us sampling period.
+#: The longest LQ horizon (samples, 0.125 s): the cost per step grows linearly with h, by about 0.06 us (CE, dual)
+#: to 0.13 us (cautious) per sample of horizon (the unrolled recursion, README's speed table), so h = 1000 takes
+#: 60 to 130 us, the drive's whole 125 us sampling period.
 H_MAX = 1000
 
 
@@ -155,10 +157,16 @@ def lq_work_size(p: LQParams) -> int:
 
 
 @inline_kernel
+def preview_offset(ws, h: int, n: int) -> int:
+    """Where the ``(h, n)`` affine columns of a varying preview start: the last ``h n`` entries of the work."""
+    return ws.shape[0] - h * n
+
+
+@inline_kernel
 def preview_work(ws, h: int, n: int):
-    """The ``(h, n)`` affine columns of a varying preview: the last ``h n`` entries of a controller's work."""
-    end = ws.shape[0]
-    return ws[end - h * n : end].reshape(h, n)
+    """The ``(h, n)`` affine columns of a varying preview, as a view (:func:`preview_offset`)."""
+    o = preview_offset(ws, h, n)
+    return ws[o : o + h * n].reshape(h, n)
 
 
 @inline_kernel
@@ -258,13 +266,14 @@ def matvec_add(A, z, w: float, out) -> None:
 
 
 @inline_kernel
-def gain_action(K, z1) -> tuple[float, float]:
-    """``u_dq = K E[z~_{t+1} | u = 0]`` (``K`` is 2 x n, ``z1`` has n entries)."""
+def gain_action(ws, k: int, z1) -> tuple[float, float]:
+    """``u_dq = K E[z~_{t+1} | u = 0]`` (``K`` is 2 x n, row-major at ``ws[k]``, ``z1`` has n entries)."""
+    n = z1.shape[0]
     ud = 0.0
     uq = 0.0
-    for j in range(z1.shape[0]):
-        ud += K[0, j] * z1[j]
-        uq += K[1, j] * z1[j]
+    for j in range(n):
+        ud += ws[k + j] * z1[j]
+        uq += ws[k + n + j] * z1[j]
     return ud, uq
 
 
@@ -290,21 +299,18 @@ def ce_action(p: LQParams, ws, xh, ref, t: int) -> tuple[float, float, float, fl
     z0 = ws[_Z0]
     z1 = ws[_Z1]
     hypothesis_model(p.co, 1.0, 0.0, xh[2], i_d, omega_bar, A)
-    aff = ws[:0].reshape(0, N_Z)  # time-invariant
+    aff = -1  # time-invariant
     if not preview_is_constant(ref, t, p.h):
-        aff = preview_work(ws, p.h, N_Z)
-        preview_columns(p.co, 0.0, 1.0, ref, t, p.h, aff)
+        aff = preview_offset(ws, p.h, N_Z)
+        cols = preview_work(ws, p.h, N_Z)
+        preview_columns(p.co, 0.0, 1.0, ref, t, p.h, cols)
         for i in range(N_Z):
-            A[i, 4] = aff[0, i]
+            A[i, 4] = cols[0, i]
     free_state(i_d, i_q, xh[2], omega_bar, z0)
     z1[:] = 0.0
     matvec_add(A, z0, 1.0, z1)
-    K = ws[_K].reshape(N_U, N_Z)
-    _riccati(
-        A, p.B, p.Xi, p.Upsilon, p.h, ws[_L].reshape(N_U, N_Z), K, ws[_S1].reshape(N_Z, N_Z),
-        ws[_S0].reshape(N_Z, N_Z), ws[_RW], aff,
-    )  # fmt: skip
-    ud, uq = gain_action(K, z1)
+    _riccati(ws, _A.start, p.B, p.Xi, p.Upsilon, p.h, _L.start, _K.start, _S1.start, _S0.start, RW_G, aff)
+    ud, uq = gain_action(ws, _K.start, z1)
     return ud, uq, c, s
 
 
