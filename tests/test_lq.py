@@ -176,3 +176,27 @@ def test_unrolled_source_rejects_unsupported_shapes():
 
     with pytest.raises(ValueError, match="m <= 2"):
         unrolled_source("k", pattern("11", "11"), pattern("111", "111"), 0)
+
+
+def test_work_array_views_are_the_reshapes_they_replace():
+    """pmsm.linalg.view2 / view3 (the controllers' matrices in their work array) read and write ws in place."""
+    from numba import njit
+
+    from pmsm.linalg import view2, view3
+
+    @njit
+    def carve(ws):
+        A = view2(ws, 3, 2, 5)
+        T = view3(ws, 13, 2, 3, 4)
+        A[1, 4] = -1.0
+        T[1, 2, 3] = -2.0
+        return A.copy(), T.copy()
+
+    ws = np.arange(40.0)
+    A, T = carve(ws)
+    ref = np.arange(40.0)
+    ref[3 + 9] = -1.0
+    ref[13 + 12 + 8 + 3] = -2.0
+    np.testing.assert_array_equal(ws, ref)
+    np.testing.assert_array_equal(A, ref[3:13].reshape(2, 5))
+    np.testing.assert_array_equal(T, ref[13:37].reshape(2, 3, 4))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 from pmsm.jit import inline_kernel
 
@@ -21,7 +22,28 @@ __all__ = [
     "sandwich_add4",
     "symmetrize",
     "tria_lower",
+    "view2",
+    "view3",
 ]
+
+
+@inline_kernel
+def view2(ws: np.ndarray, start: int, n: int, m: int) -> np.ndarray:
+    """``ws[start : start + n m]`` as an (n, m) row-major matrix, for a kernel's work array carved into matrices.
+
+    numba's ``reshape`` calls a C helper that costs about 20 ns, as much as 30 multiply-adds: a controller
+    that carves its work array into seven matrices per step paid for it. The view is ``as_strided``, free; the
+    caller's layout constants guarantee the range lies in ``ws`` (as they do for the slice).
+    """
+    size = ws.itemsize
+    return as_strided(ws[start:], shape=(n, m), strides=(m * size, size))
+
+
+@inline_kernel
+def view3(ws: np.ndarray, start: int, k: int, n: int, m: int) -> np.ndarray:
+    """``ws[start : start + k n m]`` as a (k, n, m) row-major array (:func:`view2`)."""
+    size = ws.itemsize
+    return as_strided(ws[start:], shape=(k, n, m), strides=(n * m * size, m * size, size))
 
 
 @inline_kernel

@@ -71,6 +71,7 @@ from pmsm.controllers.lqg import (
 )
 from pmsm.controllers.riccati_unrolled import riccati_cautious
 from pmsm.jit import kernel
+from pmsm.linalg import view2, view3
 from pmsm.params import DriveConfig
 from pmsm.plugins import Controller
 
@@ -151,9 +152,9 @@ def cautious_setup(p: CautiousParams, ws, xh, Ph, ref, t: int):
         k0 = Ph[0, 3] / Pt
         k1 = Ph[1, 3] / Pt
         k2 = Ph[2, 3] / Pt
-    Ai = ws[_AI].reshape(N_NODES, N_Z, N_Z)
-    A = ws[_A].reshape(N_C, N_C)
-    Xi = ws[_XI].reshape(N_C, N_C)
+    Ai = view3(ws, _AI.start, N_NODES, N_Z, N_Z)
+    A = view2(ws, _A.start, N_C, N_C)
+    Xi = view2(ws, _XI.start, N_C, N_C)
     z0 = ws[_Z0]
     z1 = ws[_Z1]
     A[:, :] = 0.0
@@ -225,7 +226,7 @@ def cautious_step(p: CautiousParams, ws, xh, Ph, x, ref, t, u) -> None:
     c, s, aff = cautious_setup(p, ws, xh, Ph, ref, t)
     lq = p.lq
     _riccati(
-        ws, _A.start, p.B, ws[_XI].reshape(N_C, N_C), lq.Upsilon, lq.h, _L.start, _K.start, _S1.start, _S0.start,
+        ws, _A.start, p.B, view2(ws, _XI.start, N_C, N_C), lq.Upsilon, lq.h, _L.start, _K.start, _S1.start, _S0.start,
         _RW.start + 2 * N_C * N_U, aff,
     )  # fmt: skip
     ud, uq = gain_action(ws, _K.start, ws[_Z1])

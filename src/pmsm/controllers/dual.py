@@ -58,7 +58,7 @@ from pmsm.controllers.lqg import (
     lq_params,
 )
 from pmsm.jit import kernel
-from pmsm.linalg import inv2, sandwich_add4
+from pmsm.linalg import inv2, sandwich_add4, view2
 from pmsm.model import jacobian_A_into
 from pmsm.params import DriveConfig
 from pmsm.plugins import Controller
@@ -91,11 +91,11 @@ DUAL_WORK = _TMP.stop
 def dual_correction(p: DualParams, ws, xh, Ph, ud: float, uq: float) -> tuple[float, float]:
     """Minimise ``J`` of the module docstring around the CE input ``(ud, uq)`` (frame of ``theta_hat``)."""
     co = p.lq.co
-    A = ws[_AT].reshape(4, 4)
-    Pp = ws[_PP].reshape(4, 4)
-    P1 = ws[_P1].reshape(4, 4)
+    A = view2(ws, _AT.start, 4, 4)
+    Pp = view2(ws, _PP.start, 4, 4)
+    P1 = view2(ws, _P1.start, 4, 4)
     jacobian_A_into(co, xh, A)
-    sandwich_add4(A, Ph, p.Q, ws[_TMP].reshape(4, 4), Pp)
+    sandwich_add4(A, Ph, p.Q, view2(ws, _TMP.start, 4, 4), Pp)
     R = p.R
     s00, s01, s10, s11, _ = inv2(Pp[0, 0] + R[0, 0], Pp[0, 1] + R[0, 1], Pp[1, 0] + R[1, 0], Pp[1, 1] + R[1, 1])
     for i in range(4):  # P1 = Pp - Pp C' S^-1 C Pp
@@ -118,7 +118,7 @@ def dual_correction(p: DualParams, ws, xh, Ph, ud: float, uq: float) -> tuple[fl
     n0 = math.cos(th1 - xh[3])
     n1 = math.sin(th1 - xh[3])
     y = c1 * ia + s1 * ib + co.c * (n0 * ud + n1 * uq)  # i_d,t+1 at u*
-    G = ws[RW_G : RW_G + 4].reshape(2, 2)
+    G = view2(ws, RW_G, 2, 2)
     g00, g01, g10, g11, _ = inv2(G[0, 0], G[0, 1], G[1, 0], G[1, 1])
     gn0 = g00 * n0 + g01 * n1
     gn1 = g10 * n0 + g11 * n1

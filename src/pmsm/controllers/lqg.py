@@ -55,6 +55,7 @@ from pmsm.controllers.lq import pattern, riccati_work_size
 from pmsm.controllers.riccati_unrolled import riccati_lqg
 from pmsm.inverter import saturate
 from pmsm.jit import inline_kernel, kernel
+from pmsm.linalg import view2
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Controller
 
@@ -166,7 +167,7 @@ def preview_offset(ws, h: int, n: int) -> int:
 def preview_work(ws, h: int, n: int):
     """The ``(h, n)`` affine columns of a varying preview, as a view (:func:`preview_offset`)."""
     o = preview_offset(ws, h, n)
-    return ws[o : o + h * n].reshape(h, n)
+    return view2(ws, o, h, n)
 
 
 @inline_kernel
@@ -295,7 +296,7 @@ def ce_action(p: LQParams, ws, xh, ref, t: int) -> tuple[float, float, float, fl
     """
     omega_bar = ref[t]
     c, s, i_d, i_q = frame(xh)
-    A = ws[_A].reshape(N_Z, N_Z)
+    A = view2(ws, _A.start, N_Z, N_Z)
     z0 = ws[_Z0]
     z1 = ws[_Z1]
     hypothesis_model(p.co, 1.0, 0.0, xh[2], i_d, omega_bar, A)
