@@ -224,9 +224,6 @@ def compile_blocks(spec):
         E = np.empty((4, B))
         L = np.empty((4, 4))
         wv = np.empty(4)
-        xh1 = np.empty(4)
-        Ph1 = np.empty((4, 4))
-        err1 = np.empty(4)
         CW = np.zeros((cw_size, B))
         acc = np.zeros((8, B))  # J_w, J_u, se_w, se_th, s_nees, s_nis, tail, ref_tail
         n_nees = np.zeros(B, dtype=np.int64)
@@ -316,10 +313,7 @@ def compile_blocks(spec):
                 acc[2, b] += E[2, b] * E[2, b] if on else 0.0
                 acc[3, b] += E[3, b] * E[3, b] if on else 0.0
                 if has_cov:
-                    _lane_in(XH, PH, b, xh1, Ph1)  # the run's covariance, contiguous, for the per-run solve
-                    for i in range(4):
-                        err1[i] = E[i, b]
-                    q = chol_solve_quad(Ph1, err1, nees_start, L, wv)
+                    q = chol_solve_quad(PH[:4, :4, b], E[:, b], nees_start, L, wv)  # views of run b, no copy
                     use = on and math.isfinite(q)
                     acc[4, b] += q if use else 0.0
                     n_nees[b] += 1 if use else 0

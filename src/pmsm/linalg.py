@@ -94,12 +94,12 @@ def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: 
     ``L`` (n x n) and ``w`` (n,) are scratch.
     """
     n = P.shape[0]
+    ok = True
     for j in range(start, n):
         dj = P[j, j]
         for k in range(start, j):
             dj -= L[j, k] * L[j, k] * L[k, k]
-        if not dj > 0.0:
-            return math.nan
+        ok = ok and dj > 0.0  # no early exit: straight-line code, which a block of runs interleaves
         L[j, j] = dj
         inv = 1.0 / dj
         for i in range(j + 1, n):
@@ -114,7 +114,7 @@ def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: 
             s -= L[i, k] * w[k]
         w[i] = s
         q += s * s / L[i, i]
-    return q
+    return q if ok else math.nan
 
 
 @inline_kernel
