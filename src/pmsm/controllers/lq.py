@@ -272,8 +272,9 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
     live in its flat work array ``ws``, row-major at the offsets given: ``A`` at ``a0``; the outputs ``L_0``
     at ``l``, ``K`` at ``k``, ``S_1`` at ``s1``, ``S_0`` at ``s0``, ``G_0`` at ``g``; the ``(h, n)`` affine
     columns of a varying preview at ``aff`` (``aff < 0``: the time-invariant ``A`` at every stage). Offsets
-    instead of views: each array view a step creates costs about 30 ns of reference counting, as much as
-    two stages of the recursion. ``B``, ``Xi`` and ``Upsilon`` are 2-D arrays, as for :func:`riccati_kernel`.
+    instead of views: a matrix view of a flat array is a ``reshape``, which numba does through a C helper (about
+    20 ns, as much as a third of a stage of the recursion). ``B``, ``Xi`` and ``Upsilon`` are 2-D arrays, as for
+    :func:`riccati_kernel`.
     """
     n, m = len(a_nz), len(b_nz[0])
     if m not in (1, 2) or len(b_nz) != n or any(len(r) != n for r in a_nz) or not 0 <= col < n:
