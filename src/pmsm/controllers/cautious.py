@@ -53,7 +53,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.controllers.lq import pattern, riccati_work_size
+from pmsm.controllers.lq import pattern
 from pmsm.controllers.lqg import (
     N_U,
     N_Z,
@@ -104,7 +104,7 @@ PATTERN = (
 )
 _riccati = riccati_cautious
 
-# work-array layout: hypotheses' 5x5 models | A~ (7x7) | Xi (7x7) | z~^(j) | E z~_{t+1} | L | K | S_1 | S_0 | scratch
+# work-array layout: hypotheses' 5x5 models | A~ (7x7) | Xi (7x7) | z~^(j) | E z~_{t+1} | L | K | S_1 | S_0 | G_0
 _AI = slice(0, N_NODES * N_Z * N_Z)
 _A = slice(_AI.stop, _AI.stop + N_C * N_C)
 _XI = slice(_A.stop, _A.stop + N_C * N_C)
@@ -114,8 +114,8 @@ _L = slice(_Z1.stop, _Z1.stop + N_U * N_C)
 _K = slice(_L.stop, _L.stop + N_U * N_C)
 _S1 = slice(_K.stop, _K.stop + N_C * N_C)
 _S0 = slice(_S1.stop, _S1.stop + N_C * N_C)
-_RW = slice(_S0.stop, _S0.stop + riccati_work_size(N_C, N_U))
-CAUTIOUS_WORK = _RW.stop
+_G0 = slice(_S0.stop, _S0.stop + N_U * N_U)
+CAUTIOUS_WORK = _G0.stop
 
 
 @kernel
@@ -227,7 +227,7 @@ def cautious_step(p: CautiousParams, ws, xh, Ph, x, ref, t, u) -> None:
     lq = p.lq
     _riccati(
         ws, _A.start, p.B, view2(ws, _XI.start, N_C, N_C), lq.Upsilon, lq.h, _L.start, _K.start, _S1.start, _S0.start,
-        _RW.start + 2 * N_C * N_U, aff,
+        _G0.start, aff,
     )  # fmt: skip
     ud, uq = gain_action(ws, _K.start, ws[_Z1])
     apply_dq(lq.co, c, s, ud, uq, u)

@@ -12,6 +12,7 @@ NOTES.md: the covariance recursion needs ``P34`` (theta integrates omega), so a 
 from __future__ import annotations
 
 from pmsm.jit import kernel
+from pmsm.linalg import view2
 from pmsm.plugins import Controller
 
 __all__ = ["hyperstate"]
@@ -29,7 +30,7 @@ def hyperstate(inner: Controller, keep_p34: bool) -> Controller:
 
     @kernel(cache=False)
     def step(p, ws, xh, Ph, x, ref, t, u) -> None:
-        H = ws[:16].reshape(4, 4)
+        H = view2(ws, 0, 4, 4)
         for i in range(4):
             for j in range(4):
                 H[i, j] = 0.0

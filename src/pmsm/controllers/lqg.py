@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.controllers.lq import pattern, riccati_work_size
+from pmsm.controllers.lq import pattern
 from pmsm.controllers.riccati_unrolled import riccati_lqg
 from pmsm.inverter import saturate
 from pmsm.jit import inline_kernel, kernel
@@ -140,7 +140,7 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -
 PATTERN = (pattern("10111", "01111", "11111", "00111", "00001"), pattern("10", "01", "00", "00", "00"), 4)
 _riccati = riccati_lqg
 
-# work-array layout: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | Riccati scratch (G_0 at RW_G)
+# work-array layout: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | G_0
 _A = slice(0, 25)
 _Z0 = slice(25, 30)
 _Z1 = slice(30, 35)
@@ -148,9 +148,9 @@ _L = slice(35, 45)
 _K = slice(45, 55)
 _S1 = slice(55, 80)
 _S0 = slice(80, 105)
-_RW = slice(105, 105 + riccati_work_size(N_Z, N_U))
-RW_G = _RW.start + 2 * N_Z * N_U  # where the kernel leaves G_0 = B' S_1 B + Upsilon (2x2)
-LQ_WORK = _RW.stop  # a controller's work array ends with the h x 5 affine columns of a varying preview
+_G0 = slice(105, 105 + N_U * N_U)
+RW_G = _G0.start  # where the Riccati kernel leaves G_0 = B' S_1 B + Upsilon (2x2), which dual.py reads
+LQ_WORK = _G0.stop  # a controller's work array ends with the h x 5 affine columns of a varying preview
 
 
 def lq_work_size(p: LQParams) -> int:
