@@ -10,7 +10,8 @@ from scipy.optimize import minimize
 
 from pmsm.controllers import CONTROLLERS, cautious, dual, lqg
 from pmsm.controllers.lq import dlq_gain
-from pmsm.model import g, input_matrix, jacobian_A
+from pmsm.linalg import inv2, sandwich_add4
+from pmsm.model import g, input_matrix, jacobian_A, jacobian_A_into
 from pmsm.params import DriveConfig, coeffs
 from pmsm.simulation import run_study
 
@@ -141,9 +142,33 @@ def test_dual_input_minimises_lq_cost_plus_predicted_speed_variance(drive, co, l
             return du @ G @ du + lam * (A1 @ P1 @ A1.T + Q)[2, 2]
 
         best = minimize(J, np.array([ud, uq]), method="Nelder-Mead", options={"xatol": 1e-11, "fatol": 1e-18})
-        u_dq = np.array(dual.dual_correction(pd, ws, xh, Ph, ud, uq))
+        u_dq = np.array(dual.dual_correction(pd, ws, xh, Ph, ud, uq, c, s))
         assert J(u_dq) <= best.fun + 1e-12 * max(1.0, abs(best.fun))
         np.testing.assert_allclose(u_dq, best.x, rtol=1e-5, atol=1e-6)
+
+
+def test_dual_covariance_terms_are_the_dense_product_bit_for_bit(drive, co):
+    """The dual term's sparse P_{t+1|t+1}[:, theta] equals the dense A Ph A' + Q and update, bit for bit."""
+    Q, R = drive.noise.Q_array, drive.noise.R_array
+    rng = np.random.default_rng(11)
+    A = np.empty((4, 4))
+    tmp = np.empty((4, 4))
+    Pp = np.empty((4, 4))
+    for k in range(500):
+        xh = rng.normal(size=4) * [1.0, 1.0, 20.0, 3.0]
+        F = rng.normal(size=(4, 4)) * rng.choice([1e-4, 1e-2, 1.0, 10.0], size=4)
+        Ph = F @ F.T
+        if k % 5 == 0:
+            Ph[0, 1] = Ph[1, 0] = 0.0
+        jacobian_A_into(co, xh, A)
+        sandwich_add4(A, Ph, Q, tmp, Pp)
+        s00, s01, s10, s11, _ = inv2(Pp[0, 0] + R[0, 0], Pp[0, 1] + R[0, 1], Pp[1, 0] + R[1, 0], Pp[1, 1] + R[1, 1])
+        want = [
+            Pp[i, 3] - (Pp[i, 0] * s00 + Pp[i, 1] * s10) * Pp[0, 3] - (Pp[i, 0] * s01 + Pp[i, 1] * s11) * Pp[1, 3]
+            for i in range(4)
+        ]
+        got = dual.speed_variance_terms(co, Q, R, xh, Ph, math.sin(xh[3]), math.cos(xh[3]))
+        assert list(got) == want
 
 
 @pytest.mark.parametrize("name", ["lqg", "cautious", "dual"])

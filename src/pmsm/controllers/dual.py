@@ -57,10 +57,10 @@ from pmsm.controllers.lqg import (
     check_lam,
     lq_params,
 )
-from pmsm.jit import kernel
-from pmsm.linalg import inv2, sandwich_add4, view2
-from pmsm.model import jacobian_A_into
-from pmsm.params import DriveConfig
+from pmsm.estimators.ekf import jacobian_sc
+from pmsm.jit import inline_kernel, kernel
+from pmsm.linalg import inv2, view2
+from pmsm.params import Coeffs, DriveConfig
 from pmsm.plugins import Controller
 
 __all__ = ["DEFAULT_LAM", "DUAL", "DualParams", "dual_correction"]
@@ -79,39 +79,78 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H, l
     return DualParams(lq_params(config, v, h), check_lam(lam), config.noise.Q_array, config.noise.R_array)
 
 
-# work-array layout: the CE-LQG work | A_t | P_{t+1|t} | P_{t+1|t+1} | scratch
-_AT = slice(LQ_WORK, LQ_WORK + 16)
-_PP = slice(_AT.stop, _AT.stop + 16)
-_P1 = slice(_PP.stop, _PP.stop + 16)
-_TMP = slice(_P1.stop, _P1.stop + 16)
-DUAL_WORK = _TMP.stop
+DUAL_WORK = LQ_WORK  # the CE-LQG work: the dual term needs only scalars
+
+
+@inline_kernel
+def speed_variance_terms(co: Coeffs, Q, R, xh, Ph, s: float, c: float) -> tuple[float, float, float, float]:
+    """The entries of ``P_{t+1|t+1}`` the dual term reads, ``[i_a, i_b, omega, theta]`` against ``theta``.
+
+    ``P_{t+1|t} = A_t Ph A_t' + Q`` (``A_t`` the Jacobian at ``xh``; ``s, c`` the sine and cosine of its angle),
+    then the update with ``C = [I 0]`` and ``R``. Only what the four entries need is computed (12 of ``A Ph``'s 16
+    entries, 9 of the 10 of ``P_{t+1|t}``), with ``A_t``'s structural zeros left out; every sum keeps the order
+    of :func:`pmsm.linalg.sandwich_add4` over the dense Jacobian, which this replaces: a dropped term is
+    ``0 x = +-0`` for finite ``x``, and adding it changes no sum that starts from ``+0`` or a ``Q`` entry (Q's
+    zeros are ``+0``), so the result is the dense product's bit for bit.
+    """
+    a = co.a
+    d = co.d
+    dt = co.dt
+    A02, A03, A12, A13, A20, A21, A23 = jacobian_sc(co, xh[0], xh[1], xh[2], s, c)
+    P = Ph
+    # T = A Ph: rows 0 and 1 whole, row 2 at columns 2 and 3, row 3 at columns 2 and 3
+    t00 = 0.0 + a * P[0, 0] + A02 * P[2, 0] + A03 * P[3, 0]
+    t01 = 0.0 + a * P[0, 1] + A02 * P[2, 1] + A03 * P[3, 1]
+    t02 = 0.0 + a * P[0, 2] + A02 * P[2, 2] + A03 * P[3, 2]
+    t03 = 0.0 + a * P[0, 3] + A02 * P[2, 3] + A03 * P[3, 3]
+    t10 = 0.0 + a * P[1, 0] + A12 * P[2, 0] + A13 * P[3, 0]
+    t11 = 0.0 + a * P[1, 1] + A12 * P[2, 1] + A13 * P[3, 1]
+    t12 = 0.0 + a * P[1, 2] + A12 * P[2, 2] + A13 * P[3, 2]
+    t13 = 0.0 + a * P[1, 3] + A12 * P[2, 3] + A13 * P[3, 3]
+    t22 = 0.0 + A20 * P[0, 2] + A21 * P[1, 2] + d * P[2, 2] + A23 * P[3, 2]
+    t23 = 0.0 + A20 * P[0, 3] + A21 * P[1, 3] + d * P[2, 3] + A23 * P[3, 3]
+    t32 = 0.0 + dt * P[2, 2] + P[3, 2]
+    t33 = 0.0 + dt * P[2, 3] + P[3, 3]
+    # P_{t+1|t} = T A' + Q (upper triangle, as sandwich_add4 mirrors it)
+    p00 = Q[0, 0] + t00 * a + t02 * A02 + t03 * A03
+    p01 = Q[0, 1] + t01 * a + t02 * A12 + t03 * A13
+    p02 = Q[0, 2] + t00 * A20 + t01 * A21 + t02 * d + t03 * A23
+    p03 = Q[0, 3] + t02 * dt + t03
+    p11 = Q[1, 1] + t11 * a + t12 * A12 + t13 * A13
+    p12 = Q[1, 2] + t10 * A20 + t11 * A21 + t12 * d + t13 * A23
+    p13 = Q[1, 3] + t12 * dt + t13
+    p23 = Q[2, 3] + t22 * dt + t23
+    p33 = Q[3, 3] + t32 * dt + t33
+    s00, s01, s10, s11, _ = inv2(p00 + R[0, 0], p01 + R[0, 1], p01 + R[1, 0], p11 + R[1, 1])
+    # P_{t+1|t+1}[i, 3] = P[i, 3] - k0_i P[0, 3] - k1_i P[1, 3], k_i = P[i, :2] S^-1
+    k0 = p00 * s00 + p01 * s10
+    k1 = p00 * s01 + p01 * s11
+    q0 = p03 - k0 * p03 - k1 * p13
+    k0 = p01 * s00 + p11 * s10
+    k1 = p01 * s01 + p11 * s11
+    q1 = p13 - k0 * p03 - k1 * p13
+    k0 = p02 * s00 + p12 * s10
+    k1 = p02 * s01 + p12 * s11
+    q2 = p23 - k0 * p03 - k1 * p13
+    k0 = p03 * s00 + p13 * s10
+    k1 = p03 * s01 + p13 * s11
+    q3 = p33 - k0 * p03 - k1 * p13
+    return q0, q1, q2, q3
 
 
 @kernel
-def dual_correction(p: DualParams, ws, xh, Ph, ud: float, uq: float) -> tuple[float, float]:
-    """Minimise ``J`` of the module docstring around the CE input ``(ud, uq)`` (frame of ``theta_hat``)."""
+def dual_correction(p: DualParams, ws, xh, Ph, ud: float, uq: float, c: float, s: float) -> tuple[float, float]:
+    """Minimise ``J`` of the module docstring around the CE input ``(ud, uq)`` (frame of ``theta_hat``, whose
+    cosine and sine are ``c, s``)."""
     co = p.lq.co
-    A = view2(ws, _AT.start, 4, 4)
-    Pp = view2(ws, _PP.start, 4, 4)
-    P1 = view2(ws, _P1.start, 4, 4)
-    jacobian_A_into(co, xh, A)
-    sandwich_add4(A, Ph, p.Q, view2(ws, _TMP.start, 4, 4), Pp)
-    R = p.R
-    s00, s01, s10, s11, _ = inv2(Pp[0, 0] + R[0, 0], Pp[0, 1] + R[0, 1], Pp[1, 0] + R[1, 0], Pp[1, 1] + R[1, 1])
-    for i in range(4):  # P1 = Pp - Pp C' S^-1 C Pp
-        k0 = Pp[i, 0] * s00 + Pp[i, 1] * s10
-        k1 = Pp[i, 0] * s01 + Pp[i, 1] * s11
-        for j in range(4):
-            P1[i, j] = Pp[i, j] - k0 * Pp[0, j] - k1 * Pp[1, j]
-    c = math.cos(xh[3])
-    s = math.sin(xh[3])
+    P1_03, P1_13, P1_23, P1_33 = speed_variance_terms(co, p.Q, p.R, xh, Ph, s, c)
     th1 = xh[3] + co.dt * xh[2]
     c1 = math.cos(th1)
     s1 = math.sin(th1)
     r0 = -co.e * s1
     r1 = co.e * c1
-    gamma = co.e * co.e * P1[3, 3]
-    beta = -2.0 * co.e * (r0 * P1[0, 3] + r1 * P1[1, 3] + co.d * P1[2, 3])
+    gamma = co.e * co.e * P1_33
+    beta = -2.0 * co.e * (r0 * P1_03 + r1 * P1_13 + co.d * P1_23)
     # free prediction of the currents and the d axis of theta_{t+1} in the frame of theta_hat
     ia = co.a * xh[0] + co.b * xh[2] * s
     ib = co.a * xh[1] - co.b * xh[2] * c
@@ -136,7 +175,7 @@ def dual_init(p: DualParams, ws) -> None:
 def dual_step(p: DualParams, ws, xh, Ph, x, ref, t, u) -> None:
     ud, uq, c, s = ce_action(p.lq, ws, xh, ref, t)
     if p.lam > 0.0:
-        ud, uq = dual_correction(p, ws, xh, Ph, ud, uq)
+        ud, uq = dual_correction(p, ws, xh, Ph, ud, uq, c, s)
     apply_dq(p.lq.co, c, s, ud, uq, u)
 
 
