@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 
-from pmsm.controllers.lq import NO_AFF, dlq_gain, riccati_kernel, riccati_work_size
+from pmsm.controllers.lq import NO_AFF, UNIT, dlq_gain, riccati_kernel, riccati_work_size
 
 
 def _system(kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -102,14 +102,16 @@ def test_unrolled_module_is_generated_from_the_patterns():
 def test_unrolled_kernel_is_the_loop_kernel_bit_for_bit(case):
     """Random problems of the controller's pattern, with entries the pattern allows set to +-0 at random (the
     loop kernel skips those terms, the unrolled one adds +-0), time-invariant and with a varying preview."""
-    _, unrolled, (a_nz, b_nz, col) = _unrolled_cases()[case]
-    a_nz, b_nz = np.array(a_nz), np.array(b_nz)
+    _, unrolled, (a_pat, b_nz, col) = _unrolled_cases()[case]
+    a_pat, b_nz = np.array(a_pat), np.array(b_nz) > 0
+    a_nz, a_one = a_pat > 0, a_pat == UNIT
     n, m = b_nz.shape
     loop = riccati_kernel(n, m)
     rng = np.random.default_rng(11 + case)
     for trial in range(60):
         A = rng.normal(size=(n, n)) * a_nz
         A[a_nz & (rng.random((n, n)) < 0.15)] = rng.choice([0.0, -0.0])
+        A[a_one] = 1.0
         B = rng.normal(size=(n, m)) * b_nz
         R = rng.normal(size=(n, n))
         Xi = R @ R.T * (rng.random() < 0.5) + np.diag(rng.random(n) * (rng.random(n) < 0.5))
@@ -119,6 +121,7 @@ def test_unrolled_kernel_is_the_loop_kernel_bit_for_bit(case):
         aff = NO_AFF
         if trial % 2:
             aff = rng.normal(size=(h, n)) * a_nz[:, col]
+            aff[:, a_one[:, col]] = 1.0
         want = [np.full((m, n), np.nan), np.full((m, n), np.nan), np.full((n, n), np.nan), np.full((n, n), np.nan)]
         w_want = np.zeros(riccati_work_size(n, m))
         loop(A, B, Xi, U, h, *want, w_want, aff, col)
@@ -138,8 +141,9 @@ def test_unrolled_kernel_is_the_loop_kernel_bit_for_bit(case):
 
 
 def test_patterns_hold_every_zero_of_the_controllers_models():
-    """The entries a PATTERN marks zero are exactly zero in the models lqg.py and cautious.py build, at random
-    beliefs, with a constant request and with one that changes within the horizon (the affine columns)."""
+    """The entries a PATTERN marks zero (one) are exactly zero (one) in the models lqg.py and cautious.py build,
+    at random beliefs, with a constant request and with one that changes within the horizon (the affine
+    columns)."""
     from pmsm.controllers import cautious, lqg
     from pmsm.params import DriveConfig
 
@@ -147,8 +151,10 @@ def test_patterns_hold_every_zero_of_the_controllers_models():
     rng = np.random.default_rng(5)
     pl = lqg.make_params(cfg)
     pc = cautious.make_params(cfg)
-    a5, b5 = np.array(lqg.PATTERN[0]), np.array(lqg.PATTERN[1])
-    a7, b7 = np.array(cautious.PATTERN[0]), np.array(cautious.PATTERN[1])
+    a5, b5 = np.array(lqg.PATTERN[0]) > 0, np.array(lqg.PATTERN[1]) > 0
+    a7, b7 = np.array(cautious.PATTERN[0]) > 0, np.array(cautious.PATTERN[1]) > 0
+    u5, u7 = np.array(lqg.PATTERN[0]) == UNIT, np.array(cautious.PATTERN[0]) == UNIT
+    assert u5.sum() == 2 and u7.sum() == 2
     assert not np.any(pl.B[~b5]) and not np.any(pc.B[~b7])
     for trial in range(40):
         xh = rng.normal(size=4) * [2.0, 2.0, 20.0, 3.0]
@@ -160,15 +166,19 @@ def test_patterns_hold_every_zero_of_the_controllers_models():
         ws = np.zeros(lqg.lq_work_size(pl))
         lqg.ce_action(pl, ws, xh, ref, 0)
         assert not np.any(ws[lqg._A].reshape(5, 5)[~a5])
+        assert np.all(ws[lqg._A].reshape(5, 5)[u5] == 1.0)
         if trial % 2:
             assert not np.any(lqg.preview_work(ws, pl.h, 5)[:, ~a5[:, 4]])
+            assert np.all(lqg.preview_work(ws, pl.h, 5)[:, u5[:, 4]] == 1.0)
         wc = np.zeros(cautious.CAUTIOUS_WORK + pc.lq.h * 7)
         _, _, aff = cautious.cautious_setup(pc, wc, xh, Ph, ref, 0)
         assert not np.any(wc[cautious._A].reshape(7, 7)[~a7])
+        assert np.all(wc[cautious._A].reshape(7, 7)[u7] == 1.0)
         assert (aff >= 0) == bool(trial % 2)
         if trial % 2:
             assert aff == wc.size - pc.lq.h * 7
             assert not np.any(cautious.preview_work(wc, pc.lq.h, 7)[:, ~a7[:, 4]])
+            assert np.all(cautious.preview_work(wc, pc.lq.h, 7)[:, u7[:, 4]] == 1.0)
 
 
 def test_unrolled_source_rejects_unsupported_shapes():
@@ -176,6 +186,10 @@ def test_unrolled_source_rejects_unsupported_shapes():
 
     with pytest.raises(ValueError, match="m <= 2"):
         unrolled_source("k", pattern("11", "11"), pattern("111", "111"), 0)
+    with pytest.raises(ValueError, match="A's pattern only"):
+        unrolled_source("k", pattern("11", "11"), pattern("u", "1"), 0)
+    with pytest.raises(ValueError, match="0, 1 and u"):
+        pattern("1x")
 
 
 def test_work_array_views_are_the_reshapes_they_replace():

@@ -96,9 +96,11 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -
 
 
 #: Zero pattern of the 7-state problem (:func:`cautious_setup`: the mean of the hypotheses' models, whose affine
-#: column 4 a varying preview replaces, and the accumulators), from which the unrolled kernel is generated.
+#: column 4 a varying preview replaces, and the accumulators, whose self-coupling ``u`` is exactly one), from
+#: which the unrolled kernel is generated. (The mean model's angle and constant diagonals are sums of weights:
+#: one up to rounding, so not units.)
 PATTERN = (
-    pattern("1011100", "0111100", "1111100", "0011100", "0000100", "1000010", "0100001"),
+    pattern("1011100", "0111100", "1111100", "0011100", "0000100", "10000u0", "010000u"),
     pattern("10", "01", "00", "00", "00", "00", "00"),
     4,
 )
@@ -160,13 +162,15 @@ def cautious_setup(p: CautiousParams, ws, xh, Ph, ref, t: int):
     A[:, :] = 0.0
     Xi[:, :] = 0.0
     z1[:] = 0.0
+    cos_s = math.cos(s)
+    sin_s = math.sin(s)
     m = 0.0  # E cos delta over the nodes
     m_s = 0.0  # E sin delta (zero by symmetry, kept for the preview's exact mean)
     for j in range(N_NODES):
         sign = 0.0 if j == 0 else (1.0 if j == 1 else -1.0)
         w = 1.0 - 2.0 * w1 if j == 0 else w1
-        cd = 1.0 if j == 0 else math.cos(s)
-        sd = sign * math.sin(s)
+        cd = 1.0 if j == 0 else cos_s
+        sd = sign * sin_s
         ia = xh[0] + k0 * sign * lam
         ib = xh[1] + k1 * sign * lam
         om = xh[2] + k2 * sign * lam
@@ -185,8 +189,8 @@ def cautious_setup(p: CautiousParams, ws, xh, Ph, ref, t: int):
     for j in range(N_NODES):
         sign = 0.0 if j == 0 else (1.0 if j == 1 else -1.0)
         w = 1.0 - 2.0 * w1 if j == 0 else w1
-        ds = -sign * math.sin(s)
-        dc = (1.0 if j == 0 else math.cos(s)) - m
+        ds = -sign * sin_s
+        dc = (1.0 if j == 0 else cos_s) - m
         W_ss += w * ds * ds
         W_sc += w * ds * dc
         W_cc += w * dc * dc

@@ -39,7 +39,10 @@ import numpy as np
 from pmsm.jit import kernel
 
 __all__ = [
+    "ANY",
     "NO_AFF",
+    "UNIT",
+    "ZERO",
     "dlq_gain",
     "pattern",
     "riccati_kernel",
@@ -254,19 +257,28 @@ def dlq_gain(
 NO_AFF = np.empty((0, 0))
 
 
-Pattern = tuple[tuple[bool, ...], ...]
+#: Entries of a zero pattern: structurally zero, any value, exactly one (in every model the kernel sees).
+ZERO, ANY, UNIT = 0, 1, 2
+Pattern = tuple[tuple[int, ...], ...]
 
 
 def pattern(*rows: str) -> Pattern:
-    """A zero pattern from one string per row, ``"1"`` where the entry may be nonzero: ``pattern("10", "01")``."""
-    return tuple(tuple(c == "1" for c in row) for row in rows)
+    """A zero pattern from one string per row: ``"0"`` where the entry is exactly zero, ``"u"`` where it is
+    exactly one, ``"1"`` where it may be anything: ``pattern("u0", "01")``. Entries are :data:`ZERO`, :data:`ANY`
+    or :data:`UNIT` (``bool(entry)``: may be nonzero)."""
+    code = {"0": ZERO, "1": ANY, "u": UNIT}
+    if any(c not in code for row in rows for c in row):
+        raise ValueError(f"pattern: rows are strings of 0, 1 and u; got {rows!r}")
+    return tuple(tuple(code[c] for c in row) for row in rows)
 
 
 def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
     """Source of :func:`riccati_kernel` unrolled for the zero patterns ``a_nz`` (n, n) and ``b_nz`` (n, m), m <= 2.
 
-    ``a_nz[i][j]`` is False where ``A[i, j]`` is exactly zero for every model the kernel will see (in every
-    stage, the affine column ``col`` of a varying preview included); ``b_nz`` likewise for ``B``.
+    ``a_nz[i][j]`` is :data:`ZERO` where ``A[i, j]`` is exactly zero for every model the kernel will see (in
+    every stage, the affine column ``col`` of a varying preview included) and :data:`UNIT` where it is exactly
+    one; ``b_nz`` likewise for ``B`` (zeros only). A unit's products are its other factor: ``x * 1.0`` is ``x``
+    for every ``x``, so dropping them changes no bit.
 
     Signature ``(ws, a0, B, Xi, Upsilon, h, l, k, s1, s0, g, aff)``. The matrices a controller builds per step
     live in its flat work array ``ws``, row-major at the offsets given: ``A`` at ``a0``; the outputs ``L_0``
@@ -279,7 +291,10 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
     n, m = len(a_nz), len(b_nz[0])
     if m not in (1, 2) or len(b_nz) != n or any(len(r) != n for r in a_nz) or not 0 <= col < n:
         raise ValueError(f"unrolled_source: need n x n and n x m patterns with m <= 2, col < n; got {n}, {m}, {col}")
+    if any(v == UNIT for row in b_nz for v in row):
+        raise ValueError("unrolled_source: units are supported in A's pattern only")
     F_nz = [[a_nz[i][j] or any(b_nz[i]) for j in range(n)] for i in range(n)]  # F = A + B L
+    F_one = [[a_nz[i][j] == UNIT and not any(b_nz[i]) for j in range(n)] for i in range(n)]  # rows B leaves alone
     lines: list[str] = []
 
     def out(text: str, depth: int = 2) -> None:
@@ -289,12 +304,18 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
         """``target = start + x_1 f_1 + x_2 f_2 + ...`` as a chain of single additions, in order."""
         out(f"{target} = {start}")
         for x, f in terms:
-            out(f"{target} = {target} + {x} * {f}")
+            out(f"{target} = {target} + {x}" + ("" if f == "1" else f" * {f}"))
+
+    def a(i: int, j: int) -> str:
+        return "1" if a_nz[i][j] == UNIT else f"a{i}_{j}"
+
+    def f(i: int, j: int) -> str:
+        return "1" if F_one[i][j] else f"f{i}_{j}"
 
     out(f"def {name}(ws, a0, B, Xi, Upsilon, h, l, k, s1, s0, g, aff):", 0)
     for i in range(n):
         for j in range(n):
-            if a_nz[i][j] and j != col:
+            if a_nz[i][j] == ANY and j != col:
                 out(f"a{i}_{j} = ws[a0 + {i * n + j}]", 1)
     for i in range(n):
         for j in range(m):
@@ -307,7 +328,7 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
         for j in range(n):
             out(f"s{i}_{j} = Xi[{i}, {j}]", 1)
     out("for stage in range(h):", 1)
-    rows = [i for i in range(n) if a_nz[i][col]]
+    rows = [i for i in range(n) if a_nz[i][col] == ANY]
     if rows:
         out("if aff >= 0:  # stage h - 1 - stage has its own affine column")
         out(f"o = aff + (h - 1 - stage) * {n}", 3)
@@ -329,7 +350,7 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
             acc(f"g{i}_{j}", f"u{i}_{j}", [(f"b{k}_{i}", f"sb{k}_{j}") for k in range(n) if b_nz[k][i]])
     for i in range(m):
         for j in range(n):
-            acc(f"m{i}_{j}", "0.0", [(f"sb{k}_{i}", f"a{k}_{j}") for k in range(n) if a_nz[k][j]])
+            acc(f"m{i}_{j}", "0.0", [(f"sb{k}_{i}", a(k, j)) for k in range(n) if a_nz[k][j]])
     out("# G^-1 (as _spd_inverse)")
     if m == 1:
         out("q0_0 = 1.0 / g0_0")
@@ -349,17 +370,19 @@ def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
             acc(f"ul{i}_{j}", "0.0", [(f"u{i}_{k}", f"l{k}_{j}") for k in range(m)])
     for i in range(n):
         for j in range(n):
-            if F_nz[i][j]:
-                start = f"a{i}_{j}" if a_nz[i][j] else "0.0"
+            if F_nz[i][j] and not F_one[i][j]:
+                start = {ZERO: "0.0", ANY: f"a{i}_{j}", UNIT: "1.0"}[a_nz[i][j]]
                 acc(f"f{i}_{j}", start, [(f"b{i}_{k}", f"l{k}_{j}") for k in range(m) if b_nz[i][k]])
     out("# S = F' S_next F + L' Upsilon L + Xi, via SF = S_next F")
     for i in range(n):
         for j in range(n):
-            acc(f"sf{i}_{j}", "0.0", [(f"p{i}_{k}", f"f{k}_{j}") for k in range(n) if F_nz[k][j]])
+            acc(f"sf{i}_{j}", "0.0", [(f"p{i}_{k}", f(k, j)) for k in range(n) if F_nz[k][j]])
     for i in range(n):
         for j in range(i, n):
             terms = [(f"l{k}_{i}", f"ul{k}_{j}") for k in range(m)]
-            terms += [(f"f{k}_{i}", f"sf{k}_{j}") for k in range(n) if F_nz[k][i]]
+            terms += [
+                (f"sf{k}_{j}", "1") if F_one[k][i] else (f"f{k}_{i}", f"sf{k}_{j}") for k in range(n) if F_nz[k][i]
+            ]
             acc(f"s{i}_{j}", f"Xi[{i}, {j}]", terms)
             if j > i:
                 out(f"s{j}_{i} = s{i}_{j}")

@@ -136,8 +136,9 @@ def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -
 
 
 #: Zero pattern of the d-q LQ problem (:func:`hypothesis_model`, whose affine column 4 a varying preview replaces;
+#: ``u``: the angle's and the constant's self-coupling, exactly one in every stage;
 #: ``B~`` acts on the currents only), from which :mod:`pmsm.controllers.riccati_unrolled` is generated.
-PATTERN = (pattern("10111", "01111", "11111", "00111", "00001"), pattern("10", "01", "00", "00", "00"), 4)
+PATTERN = (pattern("10111", "01111", "11111", "001u1", "0000u"), pattern("10", "01", "00", "00", "00"), 4)
 _riccati = riccati_lqg
 
 # work-array layout: model A~ | z~_t | E z~_{t+1} | L | K | S_1 | S_0 | G_0
