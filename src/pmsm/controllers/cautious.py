@@ -70,7 +70,7 @@ from pmsm.controllers.lqg import (
     preview_work,
 )
 from pmsm.controllers.riccati_unrolled import riccati_cautious
-from pmsm.jit import kernel
+from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import view2, view3
 from pmsm.params import DriveConfig
 from pmsm.plugins import Controller
@@ -137,7 +137,7 @@ def angle_nodes(P: float) -> tuple[float, float, float]:
     return s, w1, math.sqrt(P / (2.0 * w1))
 
 
-@kernel
+@inline_kernel
 def cautious_setup(p: CautiousParams, ws, xh, Ph, ref, t: int):
     """Mean model, uncertainty weights and averaged free prediction into ``ws``; returns ``cos, sin theta_hat``
     and where the affine columns of a varying preview start in ``ws`` (-1 when the request is constant over the

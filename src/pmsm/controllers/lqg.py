@@ -287,7 +287,7 @@ def apply_dq(co: Coeffs, c: float, s: float, ud: float, uq: float, u) -> None:
     saturate(co, u)
 
 
-@kernel
+@inline_kernel
 def ce_action(p: LQParams, ws, xh, ref, t: int) -> tuple[float, float, float, float]:
     """Certainty-equivalent LQ input in the frame of ``theta_hat``; returns ``u_d, u_q, cos, sin theta_hat``.
 
