@@ -83,6 +83,16 @@ DUAL_WORK = LQ_WORK  # the CE-LQG work: the dual term needs only scalars
 
 
 @inline_kernel
+def _updated_theta_entry(pi0: float, pi1: float, pi3: float, S, p03: float, p13: float) -> float:
+    """``P_{t+1|t+1}[i, 3] = P[i, 3] - k0 P[0, 3] - k1 P[1, 3]``: the update ``P - K C P`` with ``C = [I 0]``
+    and the gain row ``k = P[i, :2] S^-1``."""
+    s00, s01, s10, s11 = S
+    k0 = pi0 * s00 + pi1 * s10
+    k1 = pi0 * s01 + pi1 * s11
+    return pi3 - k0 * p03 - k1 * p13
+
+
+@inline_kernel
 def speed_variance_terms(co: Coeffs, Q, R, xh, Ph, s: float, c: float) -> tuple[float, float, float, float]:
     """The entries of ``P_{t+1|t+1}`` the dual term reads, ``[i_a, i_b, omega, theta]`` against ``theta``.
 
@@ -122,20 +132,13 @@ def speed_variance_terms(co: Coeffs, Q, R, xh, Ph, s: float, c: float) -> tuple[
     p23 = Q[2, 3] + t22 * dt + t23
     p33 = Q[3, 3] + t32 * dt + t33
     s00, s01, s10, s11, _ = inv2(p00 + R[0, 0], p01 + R[0, 1], p01 + R[1, 0], p11 + R[1, 1])
-    # P_{t+1|t+1}[i, 3] = P[i, 3] - k0_i P[0, 3] - k1_i P[1, 3], k_i = P[i, :2] S^-1
-    k0 = p00 * s00 + p01 * s10
-    k1 = p00 * s01 + p01 * s11
-    q0 = p03 - k0 * p03 - k1 * p13
-    k0 = p01 * s00 + p11 * s10
-    k1 = p01 * s01 + p11 * s11
-    q1 = p13 - k0 * p03 - k1 * p13
-    k0 = p02 * s00 + p12 * s10
-    k1 = p02 * s01 + p12 * s11
-    q2 = p23 - k0 * p03 - k1 * p13
-    k0 = p03 * s00 + p13 * s10
-    k1 = p03 * s01 + p13 * s11
-    q3 = p33 - k0 * p03 - k1 * p13
-    return q0, q1, q2, q3
+    S = (s00, s01, s10, s11)
+    return (
+        _updated_theta_entry(p00, p01, p03, S, p03, p13),
+        _updated_theta_entry(p01, p11, p13, S, p03, p13),
+        _updated_theta_entry(p02, p12, p23, S, p03, p13),
+        _updated_theta_entry(p03, p13, p33, S, p03, p13),
+    )
 
 
 @kernel
