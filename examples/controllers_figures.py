@@ -244,9 +244,11 @@ def render_cost(data: dict) -> str:
         lines.append(f"| {name} | {r['us_per_step']:.2f} | {ctrl} |")
     loads = [r["load_average"] for r in data.values()]
     lines.append("")
+    lo, hi = f"{min(loads):.1f}", f"{max(loads):.1f}"
+    span = lo if lo == hi else f"{lo} to {hi}"
     lines.append(
-        f"(CPU time of the measuring thread; the machine's 1-minute load average was {min(loads):.1f} to "
-        f"{max(loads):.1f} on its 2 cores while measuring)"
+        f"(CPU time of the measuring thread; the machine's 1-minute load average was {span} on its 2 cores while "
+        "measuring)"
     )
     return "\n".join(lines)
 
