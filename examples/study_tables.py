@@ -4,7 +4,7 @@
   docs/results/baseline_study`` wrote (per-run rows of every cell and the manifest).
 - The controller study: ``studies/controller_study.toml`` defines the cells and the paired comparisons;
   the per-run outcomes are those examples/controller_study.py stored in ``docs/results/study_runs/`` (one
-  Parquet file and one record per cell; the study takes 22 min on 2 cores, so it is not rerun here).
+  Parquet file and one record per cell; the study takes 21 min on 2 cores, so it is not rerun here).
   The records' loss figures are checked against the stored rows, and the paired tests are recomputed
   from them by the study file's ``[[paired]]`` rules.
 

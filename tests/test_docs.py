@@ -479,7 +479,7 @@ def test_readme_lists_the_scenario_library():
 
 
 def test_readme_states_the_controller_study_compute_time_from_its_store():
-    wall = json.loads((ROOT / "docs/results/study.json").read_text())["wall_s"]
-    cells = len(json.loads((ROOT / "docs/results/study.json").read_text())["records"])
+    study = json.loads((ROOT / "docs/results/study.json").read_text())
+    wall, cells = study["wall_s"], len(study["records"])
     text = " ".join(README.read_text().split())
     assert f"The study's {cells} cells took {wall / 60:.0f} min of computing" in text

@@ -101,9 +101,9 @@ def check_v(v: object) -> float:
     return float(v)
 
 
-#: The longest LQ horizon (samples, 0.125 s): the cost per step grows linearly with h, by about 0.05 us (CE, dual)
-#: to 0.10 us (cautious) per sample of horizon (docs/controllers.md, h = 10 against 20), so h = 1000 takes 50 to
-#: 100 us, most of the drive's 125 us sampling period.
+#: The longest LQ horizon (samples, 0.125 s): the cost per step grows linearly with h, by about 0.06 us (CE, dual)
+#: to 0.11 us (cautious) per sample of horizon (docs/controllers.md, h = 10 against 20), so h = 1000 takes 60 to
+#: 110 us, most of the drive's 125 us sampling period.
 H_MAX = 1000
 
 
