@@ -398,6 +398,33 @@ def test_concurrent_cache_saves_never_send_a_key_to_another_entrys_code(tmp_path
     assert (f.load("key-a"), f.load("key-b")) == ("code of a", "code of b")
 
 
+def test_an_index_entry_from_a_module_that_is_gone_is_a_cache_miss_not_an_error(tmp_path):
+    """A plug-in's parameter type from a user's script ends up in the engine's shared cache index; run from
+    elsewhere, that script is not importable and the index cannot be unpickled. numba raises then (every
+    closed loop of the engine failed that way here); the project's index reads it as empty and rewrites it."""
+    import sys
+    import types
+
+    from numba.core.caching import IndexDataCacheFile
+
+    from pmsm.jit import _KeyedDataFile
+
+    gone = types.ModuleType("pmsm_test_gone_module")
+    exec("class Params:\n    pass", gone.__dict__)
+    sys.modules[gone.__name__] = gone
+    try:
+        f = _KeyedDataFile(str(tmp_path), "loop", "stamp")
+        f.save(("sig", gone.Params), "code of the script's loop")
+    finally:
+        del sys.modules[gone.__name__]
+    with pytest.raises(ModuleNotFoundError):
+        IndexDataCacheFile(str(tmp_path), "loop", "stamp")._load_index()
+    assert f._load_index() == {}
+    f.save("key", "code of the library's loop")
+    assert f.load("key") == "code of the library's loop"
+    assert list(IndexDataCacheFile(str(tmp_path), "loop", "stamp")._load_index()) == ["key"]  # readable again
+
+
 def test_every_closed_loop_computes_its_own_controller_after_another_was_cached():
     """PI then the oracle in one process, with both loops in the disk cache: the oracle's runs are its own."""
     from pmsm.simulation import run_study

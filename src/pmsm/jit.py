@@ -103,6 +103,17 @@ class _KeyedDataFile(IndexDataCacheFile):
     race is only a later recompilation, never a wrong program.
     """
 
+    def _load_index(self):
+        """numba's index, or an empty one where it cannot be read. One index holds every entry of a function:
+        for the engine's closed loop, one per combination of plug-ins. An entry whose types come from a
+        module that is not importable here (a plug-in defined in a user's script, run from elsewhere) makes
+        the whole index fail to unpickle, and numba would raise on every later call of that function in
+        every program; read as empty, the index costs only recompilations, and the next save rewrites it."""
+        try:
+            return super()._load_index()
+        except Exception:  # any unreadable index is a cache miss, never an error
+            return {}
+
     def save(self, key, data) -> None:
         digest = hashlib.sha256(self._dump(key)).hexdigest()[:15]
         name = self._data_name(int(digest, 16))
