@@ -98,7 +98,7 @@ def load_prior(p: EKFLoadParams, x0, P0):
     return x, P
 
 
-@kernel
+@inline_kernel
 def ekf_load_predict(p: EKFLoadParams, x, P, ws, u) -> None:
     """Time update of the 5-state filter in place (module docstring); ``ws`` = :func:`ekf_scratch` (5)."""
     co = p.co
