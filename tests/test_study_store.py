@@ -174,3 +174,37 @@ def test_compare_out_is_a_store_and_refuses_another_configuration(tmp_path, caps
     assert code == 2 and "holds a different study" in err
     code, _, _ = cli(capsys, *argv, "--seed", "1", "--out", str(tmp_path / "c"), "--force")
     assert code == 0 and Store.open(tmp_path / "c").manifest["study"]["seed"] == 1
+
+
+def test_diff_says_a_rerun_is_identical_and_names_what_changed(tiny, tmp_path, capsys):
+    import pyarrow as pa
+
+    study, out, _ = tiny
+    rerun = tmp_path / "rerun"
+    run_study_file(study, rerun, threads=1, progress=False)  # another thread count than the fixture's 2
+    code, text, _ = cli(capsys, "study", "diff", str(out), str(rerun))
+    assert code == 0 and text.splitlines() == ["4 of 4 cells identical run by run, 0 differ"]
+
+    cell = study.cells[1].id
+    t = pq.read_table(rerun / f"{cell}.parquet")
+    loss = t["loss"].to_numpy().copy()
+    loss[3] = np.nextafter(loss[3], np.inf)  # one run, one unit in the last place
+    t = t.set_column(t.schema.get_field_index("loss"), "loss", pa.array(loss))
+    pq.write_table(t, rerun / f"{cell}.parquet")
+    (rerun / f"{study.cells[3].id}.parquet").unlink()  # as if that cell were still to run
+    code, text, _ = cli(capsys, "study", "diff", str(out), str(rerun))
+    assert code == 1 and text.splitlines() == [
+        "2 of 4 cells identical run by run, 1 differ",
+        f"  differs   {cell}: loss in 1 runs",
+        f"  not compared (not complete in both) {study.cells[3].id}",
+    ]
+    code, text, _ = cli(capsys, "study", "diff", str(rerun), str(out), "--json")
+    res = json.loads(text)
+    assert code == 1 and not res["match"] and res["differ"] == {cell: ["loss in 1 runs"]}
+    assert res["identical"] == [study.cells[0].id, study.cells[2].id] and res["cells"] == 4
+
+    code, _, err = cli(capsys, "study", "diff", str(out), str(tmp_path / "nothing"))
+    assert code == 2 and err.count("\n") == 1 and "no such folder" in err
+    (rerun / f"{cell}.parquet").write_bytes(b"PAR1 not a table PAR1")
+    code, _, err = cli(capsys, "study", "diff", str(out), str(rerun))
+    assert code == 2 and err.count("\n") == 1 and f"{cell}.parquet: unreadable" in err and "resume" in err

@@ -1,4 +1,4 @@
-"""``pmsm study run|status|export`` and ``pmsm report``: studies as jobs, on the ``pmsm`` command line.
+"""``pmsm study run|status|export|diff`` and ``pmsm report``: studies as jobs, on the ``pmsm`` command line.
 
 User errors are ``ValueError``s with one line, which :func:`pmsm.cli.main` prints with exit code 2.
 """
@@ -19,7 +19,7 @@ __all__ = ["register", "study_app"]
 study_app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
-    help="Studies as jobs: run a study file, see where it stands, export it.",
+    help="Studies as jobs: run a study file, see where it stands, export it, compare two runs of it.",
 )
 
 SchedulerOpt = Annotated[
@@ -144,6 +144,40 @@ def export_cmd(
         raise ValueError(f"--netcdf {netcdf}: use a .nc file name")
     export_netcdf(folder, netcdf)
     typer.echo(f"wrote {netcdf}")
+
+
+@command("diff", study_app)
+def diff_cmd(
+    first: Annotated[Path, typer.Argument(help="results folder of `pmsm study run`")],
+    second: Annotated[Path, typer.Argument(help="another one, e.g. a rerun of the same study file")],
+    as_json: Annotated[bool, typer.Option("--json", help="print only a JSON object on stdout")] = False,
+) -> None:
+    """Whether two stores hold the same runs, cell by cell and bit for bit (compute times aside): exit code 0
+    when every cell of both is complete and identical, 1 when not."""
+    from pmsm.store import Store, compare_stores
+
+    a, b = Store.open(first), Store.open(second)
+    res = compare_stores(a, b)
+    n_cells = len(res["identical"]) + len(res["differ"]) + len(res["only_a"]) + len(res["incomplete"])
+    n_cells += len(res["only_b"])
+    match = len(res["identical"]) == n_cells
+    if as_json:
+        typer.echo(json.dumps({"match": match, "cells": n_cells, **res}, indent=1))
+    else:
+        same_study = a.manifest["study_sha256"] == b.manifest["study_sha256"]
+        typer.echo(
+            f"{len(res['identical'])} of {n_cells} cells identical run by run, {len(res['differ'])} differ"
+            + ("" if same_study else " (the two stores hold different study files)")
+        )
+        for cell_id, what in res["differ"].items():
+            typer.echo(f"  differs   {cell_id}: {'; '.join(what)}")
+        for key, label in (("only_a", f"only in {first}"), ("only_b", f"only in {second}")):
+            for cell_id in res[key]:
+                typer.echo(f"  {label}: {cell_id}")
+        for cell_id in res["incomplete"]:
+            typer.echo(f"  not compared (not complete in both) {cell_id}")
+    if not match:
+        raise typer.Exit(1)
 
 
 def report_cmd(
