@@ -202,6 +202,8 @@ def test_diff_says_a_rerun_is_identical_and_names_what_changed(tiny, tmp_path, c
     res = json.loads(text)
     assert code == 1 and not res["match"] and res["differ"] == {cell: ["loss in 1 runs"]}
     assert res["identical"] == [study.cells[0].id, study.cells[2].id] and res["cells"] == 4
+    assert res["first"]["path"] == str(rerun) and res["second"]["study_sha256"] == study.sha256
+    assert res["first"]["invocations"][-1]["threads"] == 1 and res["second"]["wall_s"] > 0
 
     code, _, err = cli(capsys, "study", "diff", str(out), str(tmp_path / "nothing"))
     assert code == 2 and err.count("\n") == 1 and "no such folder" in err

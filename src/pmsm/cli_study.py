@@ -66,6 +66,28 @@ def _duration(start: str | None, end: str | None) -> float | None:
     return (_dt.datetime.fromisoformat(end) - _dt.datetime.fromisoformat(start)).total_seconds()
 
 
+def _wall_s(manifest: dict) -> float:
+    """The compute time of all the invocations that wrote a store."""
+    return sum(i.get("wall_s") or _duration(i["started"], i["ended"]) or 0.0 for i in manifest["invocations"])
+
+
+def _provenance(folder: Path, manifest: dict) -> dict:
+    invs = manifest["invocations"]
+    return {
+        "path": str(folder),
+        "study": manifest["study"]["name"],
+        "study_sha256": manifest["study_sha256"],
+        "created": manifest["created"],
+        "completed": manifest["completed"],
+        "wall_s": _wall_s(manifest),
+        "invocations": [
+            {k: i.get(k) for k in ("started", "ended", "outcome", "scheduler", "workers", "threads", "host")}
+            | {"git_commit": i.get("git_commit"), "versions": i.get("versions", {})}
+            for i in invs
+        ],
+    }
+
+
 @command("status", study_app)
 def status_cmd(
     folder: Annotated[Path, typer.Argument(help="results folder of `pmsm study run`")],
@@ -81,7 +103,7 @@ def status_cmd(
     runs_done = sum(c["runs_done"] for c in cells)
     runs = sum(c["runs"] for c in cells)
     invs = m["invocations"]
-    wall = sum(i.get("wall_s") or _duration(i["started"], i["ended"]) or 0.0 for i in invs)
+    wall = _wall_s(m)
     info = {
         "study": m["study"]["name"],
         "study_sha256": m["study_sha256"],
@@ -153,7 +175,7 @@ def diff_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="print only a JSON object on stdout")] = False,
 ) -> None:
     """Whether two stores hold the same runs, cell by cell and bit for bit (compute times aside): exit code 0
-    when every cell of both is complete and identical, 1 when not."""
+    when every cell of both is complete and identical, 1 when not. ``--json`` adds what produced each store."""
     from pmsm.store import Store, compare_stores
 
     a, b = Store.open(first), Store.open(second)
@@ -162,7 +184,8 @@ def diff_cmd(
     n_cells += len(res["only_b"])
     match = len(res["identical"]) == n_cells
     if as_json:
-        typer.echo(json.dumps({"match": match, "cells": n_cells, **res}, indent=1))
+        both = {"first": _provenance(first, a.manifest), "second": _provenance(second, b.manifest)}
+        typer.echo(json.dumps({"match": match, "cells": n_cells, **res, **both}, indent=1))
     else:
         same_study = a.manifest["study_sha256"] == b.manifest["study_sha256"]
         typer.echo(
