@@ -223,3 +223,30 @@ def test_reading_quotes_the_rare_event_cells():
     assert f"the reduced EKF {red[0]} and {red[1]}, not significantly" in text
     pv = [p[(s, "reduced-ekf")]["wd_p_value"] for s in sc]
     assert all(v > 0.05 for v in pv) and f"(p = {pv[0]:.2g} and {pv[1]:.2g})" in text
+
+
+def test_the_rerun_record_matches_the_store_and_readme_quotes_it():
+    rec = json.loads((ROOT / "docs/results/robustness_rerun.json").read_text())
+    manifest = json.loads((STORE / "manifest.json").read_text())
+    assert rec["match"] and rec["cells"] == len(rec["identical"]) == len(manifest["study"]["cells"])
+    assert not rec["differ"] and not rec["incomplete"] and not rec["only_a"] and not rec["only_b"]
+    assert rec["first"]["study_sha256"] == rec["second"]["study_sha256"] == manifest["study_sha256"]
+    assert rec["first"]["completed"] == manifest["completed"]  # the store as it is on main
+    cells = json.loads((STORE / "summary.json").read_text())
+    share = sum(r["wall_s"] for r in cells if r["controller"] in ("cautious", "dual")) / sum(r["wall_s"] for r in cells)
+    new, old = rec["second"], rec["first"]
+    text = _flat(README.read_text())
+    assert (
+        f"rerun from scratch on {new['completed'][:10]} (commit {new['invocations'][-1]['git_commit'][:7]}), its "
+        f"{rec['cells']} cells came out identical to the store run by run" in text
+    )
+    assert (
+        f"It took {new['wall_s'] / 60:.0f} min of this 2-core machine, as the stored run did "
+        f"({old['wall_s'] / 60:.0f} min, commit {old['invocations'][-1]['git_commit'][:7]}); {100 * share:.0f}% of it "
+        "is the cautious and dual cells" in text
+    )
+    blocks_doc = _flat((ROOT / "docs/blocks.md").read_text())
+    assert (
+        f"rerun from scratch took {new['wall_s'] / 60:.0f} min of this 2-core machine, and {100 * share:.0f}% of it "
+        "is the cautious and dual cells" in blocks_doc
+    )
