@@ -180,8 +180,7 @@ def diff_cmd(
 
     a, b = Store.open(first), Store.open(second)
     res = compare_stores(a, b)
-    n_cells = len(res["identical"]) + len(res["differ"]) + len(res["only_a"]) + len(res["incomplete"])
-    n_cells += len(res["only_b"])
+    n_cells = sum(len(res[k]) for k in ("identical", "differ", "only_a", "only_b", "incomplete"))
     match = len(res["identical"]) == n_cells
     if as_json:
         both = {"first": _provenance(first, a.manifest), "second": _provenance(second, b.manifest)}
