@@ -250,3 +250,5 @@ def test_the_rerun_record_matches_the_store_and_readme_quotes_it():
         f"rerun from scratch took {new['wall_s'] / 60:.0f} min of this 2-core machine, and {100 * share:.0f}% of it "
         "is the cautious and dual cells" in blocks_doc
     )
+    main_job = sum(r["wall_s"] for r in cells if r["controller"] == "pi" and r["estimator"] in ("ekf", "gsf"))
+    assert f"(the main job) take about {main_job / 60:.0f} min" in blocks_doc

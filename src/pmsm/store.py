@@ -366,8 +366,8 @@ def compare_stores(a: Store, b: Store) -> dict[str, Any]:
     """
     ids_a = {c["id"] for c in a.cells()}
     ids_b = {c["id"] for c in b.cells()}
-    out: dict[str, Any] = {"identical": [], "differ": {}, "only_a": [], "only_b": [], "incomplete": []}
-    out["only_b"] = [c["id"] for c in b.cells() if c["id"] not in ids_a]
+    only_b = [c["id"] for c in b.cells() if c["id"] not in ids_a]
+    out: dict[str, Any] = {"identical": [], "differ": {}, "only_a": [], "only_b": only_b, "incomplete": []}
     for cell_id in (c["id"] for c in a.cells()):
         if cell_id not in ids_b:
             out["only_a"].append(cell_id)
