@@ -54,7 +54,7 @@ from pmsm.metrics import summarize
 from pmsm.model import STATE_NAMES, jacobian_A, jacobian_A_into
 from pmsm.params import Coeffs, DriveConfig, check_covariance, coeffs
 from pmsm.scenarios import Scenario, get_scenario
-from pmsm.simulation import _check_seed, _n_steps, _prepare, _rows, horizon_steps
+from pmsm.simulation import check_seed, horizon_steps, loop_steps, per_run_rows, prepare_loop
 from pmsm.transforms import wrap_angle
 
 __all__ = [
@@ -418,10 +418,10 @@ def posterior_crb(
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
     if threads is not None and (not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive integer, got {threads!r}")
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     config = config or DriveConfig()
-    loop = _prepare(scenario, estimator, controller, None, config, controller_options, estimator_options)
-    n_steps = _n_steps(loop, horizon_s)
+    loop = prepare_loop(scenario, estimator, controller, None, config, controller_options, estimator_options)
+    n_steps = loop_steps(loop, horizon_s)
     co = coeffs(config)
     Q, R = config.noise.Q_array, config.noise.R_array
     W = information_weight(Q)
@@ -492,7 +492,7 @@ def posterior_crb(
         V=V,
         B0=B0,
         used=total.n,
-        per_run=_rows(met, run_ids, 1e-4),
+        per_run=per_run_rows(met, run_ids, 1e-4),
         figures=figures,
         figures_se=se,
     )

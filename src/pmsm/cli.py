@@ -397,9 +397,9 @@ def compare_cmd(
         _check_count("--threads", threads, 1, MAX_THREADS)
     cfg = _config(config)
     _steps(_horizons(horizon, scs), cfg)
-    from pmsm.simulation import _check_seed, study_memory
+    from pmsm.simulation import check_seed, study_memory
 
-    _check_seed(seed)
+    check_seed(seed)
     if not (math.isfinite(q) and q >= 0):
         fail(f"--q must be a finite number >= 0, got {q:g}")
     _memory(study_memory(runs), f"--runs {runs}", "lower --runs (a later call can continue with other run indices)")
@@ -459,10 +459,10 @@ def simulate_cmd(
     parse_names(estimator, "estimator", flag="--estimator", many=False)
     if plant is not None:
         parse_names(plant, "plant", flag="--plant", many=False)
-    from pmsm.simulation import _check_index, trajectory_memory
+    from pmsm.simulation import check_index, trajectory_memory
 
-    _check_index(seed, "--seed")
-    _check_index(run, "--run")
+    check_index(seed, "--seed")
+    check_index(run, "--run")
     if not (math.isfinite(q) and q >= 0):
         fail(f"--q must be a finite number >= 0, got {q:g}")
     cfg = _config(config)
@@ -592,14 +592,14 @@ def tune_cmd(
     parse_names(estimator, "estimator", flag="--estimator", many=False)
     scs = parse_names(scenario, "scenario", flag="--scenario", allow_all=True)
     from pmsm.controllers import CONTROLLERS
-    from pmsm.simulation import _check_seed, study_memory
+    from pmsm.simulation import check_seed, study_memory
     from pmsm.tuning import OBJECTIVES, tune
 
     if objective not in OBJECTIVES:
         fail("--objective: " + unknown_name("objective", objective, OBJECTIVES))
     if seed == 0:
         fail("--seed 0 is the study seed; tune on another seed (default 1000) so tuning and study runs differ")
-    _check_seed(seed)
+    check_seed(seed)
     _check_count("--runs", runs, 1)
     _memory(study_memory(runs), f"--runs {runs}", "lower --runs")
     n = _steps(_horizons(horizon, scs), _config(None))

@@ -32,15 +32,21 @@ from pmsm.sensor import sensor_params
 
 __all__ = [
     "MAX_STEPS",
+    "Loop",
     "StudyResult",
     "Trajectory",
     "available_memory",
+    "check_index",
     "check_memory",
+    "check_seed",
     "diverged_at",
     "estimate_offline",
     "format_bytes",
     "horizon_steps",
+    "loop_steps",
     "offline_memory",
+    "per_run_rows",
+    "prepare_loop",
     "run_study",
     "simulate",
     "study_memory",
@@ -67,7 +73,9 @@ def _options(plugin: Controller | Estimator, what: str, options: dict | None) ->
 
 
 @dataclass(frozen=True)
-class _Loop:
+class Loop:
+    """A closed loop ready to run: the resolved plug-ins, their parameters and the scenario (:func:`prepare_loop`)."""
+
     spec: LoopSpec
     scenario: Scenario
     pp: tuple  # plant (truth)
@@ -97,7 +105,7 @@ class _Loop:
         return (self.pp, self.sp, self.ap, self.ep, self.cp, sc.x0, sc.P0, self.F0, ref, load, n_steps, seed)
 
 
-def _prepare(
+def prepare_loop(
     scenario: str | Scenario,
     estimator: str | Estimator,
     controller: str | Controller,
@@ -105,7 +113,7 @@ def _prepare(
     config: DriveConfig | None,
     controller_options: dict | None,
     estimator_options: dict | None = None,
-) -> _Loop:
+) -> Loop:
     """Resolve the plug-ins and build their parameters: the plant, sensor and inverter from the scenario's
     truth (its motor parameters over the nominal drive), the estimator and controller from the nominal."""
     sc = get_scenario(scenario)
@@ -119,7 +127,7 @@ def _prepare(
     plant_config = truth.plant_config(config)
     plant_opts = {"n_sub": truth.n_sub} if "n_sub" in pl.options else {}
     sensor = truth.sensor
-    return _Loop(
+    return Loop(
         spec=LoopSpec(pl, est, ctrl, sensor.ideal),
         scenario=sc,
         pp=pl.make_params(plant_config, **plant_opts),
@@ -151,18 +159,22 @@ def horizon_steps(horizon_s: float, dt: float) -> int:
     return n
 
 
-def _n_steps(loop: _Loop, horizon_s: float | None) -> int:
+def loop_steps(loop: Loop, horizon_s: float | None) -> int:
+    """Samples of ``horizon_s`` seconds (the scenario's horizon when None) at the loop's sample time."""
     return horizon_steps(loop.scenario.horizon_s if horizon_s is None else horizon_s, loop.dt)
 
 
-def _check_index(value: int, what: str) -> int:
+def check_index(value: int, what: str) -> int:
+    """``value`` as an int if it is an integer in [0, 2^63) (a seed, a run index), else a one-line ``ValueError``
+    naming ``what``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0 or value >= 2**63:
         raise ValueError(f"{what} must be an integer in [0, 2^63), got {value!r}")
     return int(value)
 
 
-def _check_seed(seed: int) -> int:
-    return _check_index(seed, "seed")
+def check_seed(seed: int) -> int:
+    """:func:`check_index` for a study seed."""
+    return check_index(seed, "seed")
 
 
 # --- memory ----------------------------------------------------------------------------------------------------
@@ -292,12 +304,12 @@ def run_study(
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     if block_size is not None and (not isinstance(block_size, int | np.integer) or not 1 <= block_size <= 4096):
         raise ValueError(f"block_size must be an integer in [1, 4096], got {block_size!r}")
-    seed = _check_seed(seed)
-    if _check_index(first_run, "first_run") + runs > 2**63:
+    seed = check_seed(seed)
+    if check_index(first_run, "first_run") + runs > 2**63:
         raise ValueError(f"run indices must stay below 2^63, got first_run {first_run} + runs {runs}")
     check_memory(study_memory(runs), f"runs={runs}", "use fewer runs per call (first_run continues a study)")
-    loop = _prepare(scenario, estimator, controller, plant, config, controller_options, estimator_options)
-    n_steps = _n_steps(loop, horizon_s)
+    loop = prepare_loop(scenario, estimator, controller, plant, config, controller_options, estimator_options)
+    n_steps = loop_steps(loop, horizon_s)
     k = kernels(loop.spec)
     sc = loop.scenario
     out = np.empty((runs, len(METRICS)))
@@ -309,11 +321,11 @@ def run_study(
         hi = min(lo + chunk_size, runs)
         run_parallel(k, args, run_ids[lo:hi], (loop.cw_size,), out[lo:hi], threads, block_size)
         if sink is not None:
-            sink(_rows(out[lo:hi], run_ids[lo:hi], q))
+            sink(per_run_rows(out[lo:hi], run_ids[lo:hi], q))
         if progress is not None:
             progress(hi, runs)
     wall = time.perf_counter() - t0
-    per_run = _rows(out, run_ids, q)
+    per_run = per_run_rows(out, run_ids, q)
     return StudyResult(
         scenario=sc.name,
         estimator=loop.spec.estimator.name,
@@ -330,7 +342,9 @@ def run_study(
     )
 
 
-def _rows(out: np.ndarray, run_ids: np.ndarray, q: float) -> dict[str, np.ndarray]:
+def per_run_rows(out: np.ndarray, run_ids: np.ndarray, q: float) -> dict[str, np.ndarray]:
+    """The per-run columns of a study from the engine's metrics array ``out`` (runs x metrics), with the loss
+    ``J_omega + q J_u``."""
     rows = {"run": run_ids.copy()}
     for j, name in enumerate(METRICS):
         rows[name] = out[:, j].copy()
@@ -370,10 +384,10 @@ def simulate(
     estimator_options: dict | None = None,
 ) -> Trajectory:
     """Run and record run ``run`` of the study with ``seed`` (the same noise as in :func:`run_study`)."""
-    seed = _check_seed(seed)
-    run = _check_index(run, "run")
-    loop = _prepare(scenario, estimator, controller, plant, config, controller_options, estimator_options)
-    n_steps = _n_steps(loop, horizon_s)
+    seed = check_seed(seed)
+    run = check_index(run, "run")
+    loop = prepare_loop(scenario, estimator, controller, plant, config, controller_options, estimator_options)
+    n_steps = loop_steps(loop, horizon_s)
     check_memory(trajectory_memory(n_steps), f"horizon_s={horizon_s}", "choose a shorter horizon")
     k = kernels(loop.spec)
     traj = np.full((n_steps + 1, len(TRAJECTORY)), np.nan)
@@ -418,7 +432,7 @@ def estimate_offline(
     Ph = np.empty((n, 4, 4))
     nis = np.empty(n)
     aux = np.empty((n, len(AUX)))
-    offline_kernel(est)(ep, sc.x0, sc.P0, y, u, _check_seed(seed), xh, Ph, nis, aux)
+    offline_kernel(est)(ep, sc.x0, sc.P0, y, u, check_seed(seed), xh, Ph, nis, aux)
     if return_aux:
         return xh, Ph, nis, aux
     return xh, Ph, nis
