@@ -107,6 +107,20 @@ def test_compare_table_and_out_folder(capsys, tmp_path):
     assert [r["runs"] for r in json.loads((tmp_path / "res" / "summary.json").read_text())] == [6, 6]
 
 
+
+def test_compare_table_of_a_scenario_file(capsys, tmp_path):
+    """A scenario given as a file is tabled under its own name (the table once looked it up by the path and
+    failed with an IndexError after the whole computation)."""
+    from importlib import resources
+
+    f = tmp_path / "mine.toml"
+    f.write_text((resources.files("pmsm") / "scenario_library" / "seed-ptheta-1.toml").read_text())
+    args = ["compare", "--scenario", f"{f},seed-ptheta-10", "--estimator", "ekf", "--runs", "2", "--horizon", "0.01"]
+    code, out, err = run(capsys, *args)
+    assert code == 0, err
+    tables = [line.split(":")[0] for line in out.splitlines() if " runs x " in line]
+    assert tables == ["seed-ptheta-1", "seed-ptheta-10"]
+    assert out.count("\npi ") == 2
 def test_compare_json_matches_the_api(capsys):
     from pmsm.simulation import run_study
 

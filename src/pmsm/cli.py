@@ -428,7 +428,7 @@ def compare_cmd(
     if as_json:
         typer.echo(json.dumps(records, indent=1))
         return
-    for sc in scs:
+    for sc in dict.fromkeys(r["scenario"] for r in records):  # a scenario file's records carry its own name
         _compare_table(sc, [r for r in records if r["scenario"] == sc], wide)
 
 
