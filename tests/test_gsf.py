@@ -86,11 +86,15 @@ def test_a_prior_narrower_than_split_sigma_is_one_component():
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"M": 0}, "at least 1 component"),
+        ({"M": 0}, r"M in \[1, 10000\]"),
+        ({"M": 10**10, "prune": 0.0}, r"M in \[1, 10000\]"),  # would exhaust the memory mid-run
+        ({"M": 9.0}, "M .* must be an integer"),
         ({"prune": 0.5}, r"prune must lie in \[0, 1/M\)"),
-        ({"split_sigma": -1.0}, "split_sigma must be >= 0"),
+        ({"split_sigma": -1.0}, "split_sigma must be a finite angle >= 0"),
+        ({"split_sigma": float("inf")}, "split_sigma must be a finite angle >= 0"),  # ran as the plain EKF
         ({"merge_gate": float("nan")}, "merge_gate must be >= 0"),
-        ({"merge_every": 0}, "merge_every >= 1"),
+        ({"merge_every": 0}, "merge_every .* integer >= 1"),
+        ({"merge_every": 2.9}, "merge_every .* integer >= 1"),  # ran as merge_every=2, labelled 2.9
     ],
 )
 def test_bad_options_are_refused_with_a_clear_message(options, message):

@@ -84,6 +84,7 @@ __all__ = [
 ]
 
 N_COMPONENTS = 9  # odd: the grid holds the prior mean and no point sits pi away from it
+M_MAX = 10_000  # the largest Gaussian sum accepted
 PRUNE = 1e-6
 MERGE_GATE = 0.5
 SPLIT_SIGMA = 0.25  # rad: a prior angle std up to this is one EKF (the linearisation holds over it)
@@ -149,17 +150,23 @@ def split_prior(x0, P0, M: int, split_sigma: float, X, P, w) -> None:
         X[k, 3] = wrap_angle(x0[3] + off)
 
 
+def _not_int(v: object) -> bool:
+    return isinstance(v, bool) or not isinstance(v, int | np.integer)
+
+
 def _bank_params(comp: tuple, M: int, split_sigma: float, prune: float, merge_gate: float, merge_every: int):
-    if isinstance(M, bool) or not isinstance(M, int | np.integer):
+    if _not_int(M):
         raise ValueError(f"M (the number of components) must be an integer, got {M!r}")
-    if M < 1:
-        raise ValueError(f"the Gaussian sum needs at least 1 component, got M = {M}")
-    if not split_sigma >= 0.0:
-        raise ValueError(f"split_sigma must be >= 0 rad, got {split_sigma}")
+    if not 1 <= M <= M_MAX:  # beyond, a particle filter (mpf) is the tool
+        raise ValueError(f"the Gaussian sum takes M in [1, {M_MAX}] components, got M = {M}")
+    if not 0.0 <= split_sigma < math.inf:
+        raise ValueError(f"split_sigma must be a finite angle >= 0 rad, got {split_sigma}")
     if not 0.0 <= prune < 1.0 / M:
         raise ValueError(f"prune must lie in [0, 1/M) = [0, {1.0 / M:g}), got {prune}")
-    if not merge_gate >= 0.0 or merge_every < 1:
-        raise ValueError(f"merge_gate must be >= 0 and merge_every >= 1, got {merge_gate} and {merge_every}")
+    if not merge_gate >= 0.0:
+        raise ValueError(f"merge_gate must be >= 0, got {merge_gate}")
+    if _not_int(merge_every) or merge_every < 1:
+        raise ValueError(f"merge_every (samples between merges) must be an integer >= 1, got {merge_every!r}")
     return GSFParams(comp, int(M), float(split_sigma), float(prune), float(merge_gate), int(merge_every))
 
 
