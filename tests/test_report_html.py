@@ -84,3 +84,47 @@ def test_report_errors_are_one_line(tmp_path, capsys):
             main(argv)
         err = capsys.readouterr().err
         assert exc.value.code == 2 and needle in err and err.count("\n") == 1
+
+
+def _report_error(argv: list[str], capsys) -> str:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1, err
+    return err
+
+
+def test_a_replay_that_would_not_be_the_stored_run_is_refused(tmp_path, capsys):
+    """The replayed worst run must be the stored one: a scenario file edited (or deleted) since the study ran,
+    or stored rows that the replay does not reproduce, are refused in one line; ``--no-replay`` still reports."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sc = tmp_path / "mine.toml"
+    sc.write_text('name = "mine"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n')
+    study = tmp_path / "s.toml"
+    study.write_text(f'name = "r"\nscenarios = ["{sc}"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 4\n'
+                     "horizon_s = 0.02\n")  # fmt: skip
+    store = tmp_path / "store"
+    main(["study", "run", str(study), "--out", str(store)])
+    out = str(tmp_path / "r.html")
+    main(["report", str(store), "--out", out])  # the file as it was: the replay is the stored run
+    capsys.readouterr()
+
+    text = sc.read_text()
+    sc.write_text(text.replace("0.01]", "3.0]"))
+    report = ["report", str(store), "--out", out]
+    assert "changed since the study ran; restore it or pass --no-replay" in _report_error(report, capsys)
+    sc.unlink()
+    assert "is unreadable" in _report_error(report, capsys)
+    main(["report", str(store), "--out", out, "--no-replay"])
+
+    sc.write_text(text)
+    cell = store / "mine__pi__ekf.parquet"
+    t = pq.read_table(cell)
+    loss = t.column("loss").to_numpy().copy()
+    loss[np.argmax(loss)] = np.nextafter(loss.max(), np.inf)  # one ulp off in the stored worst run
+    pq.write_table(t.set_column(t.schema.get_field_index("loss"), "loss", pa.array(loss)), cell)
+    err = _report_error(report, capsys)
+    assert "the scenario, the library or pmsm changed since the study ran" in err

@@ -11,6 +11,7 @@ bands); the analyses' tables.
 from __future__ import annotations
 
 import base64
+import hashlib
 import html
 import io
 import math
@@ -89,7 +90,18 @@ def _replay(store, cell: dict, rows: dict):
     run = int(rows["run"][k])
     st = store.study
     src = st["scenarios"][cell["scenario"]]
-    sc = get_scenario(src.get("path", src["given"]))
+    path = src.get("path")
+    if path is not None:  # a scenario file: replay only the file the study ran
+        mend = "restore it or pass --no-replay"
+        try:
+            data = Path(path).read_bytes()
+        except OSError as e:
+            raise ValueError(
+                f"cannot replay the worst runs: scenario file {path} is unreadable ({e.strerror}); {mend}"
+            ) from None
+        if src.get("sha256") and hashlib.sha256(data).hexdigest() != src["sha256"]:
+            raise ValueError(f"cannot replay the worst runs: scenario file {path} changed since the study ran; {mend}")
+    sc = get_scenario(path or src["given"])
     extra = {} if cell["plant"] is None else {"plant": cell["plant"]}
     tr = simulate(
         sc,
@@ -104,6 +116,12 @@ def _replay(store, cell: dict, rows: dict):
         estimator_options=cell["estimator_options"],
         **extra,
     )
+    if tr.metrics["loss"] != rows["loss"][k]:  # a run is fixed by its seed: anything else changed the numbers
+        raise ValueError(
+            f"the replay of {cell['id']} run {run} gives loss {tr.metrics['loss']:.10g}, the store "
+            f"{rows['loss'][k]:.10g}: the scenario, the library or pmsm changed since the study ran; pass --no-replay "
+            "or rerun the study"
+        )
     return run, tr
 
 
