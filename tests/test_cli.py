@@ -84,6 +84,20 @@ def test_compare_json_is_only_json_with_the_contract_keys(capsys):
         assert len(r["wrong_direction_ci95"]) == 2
 
 
+def test_json_is_strict_json(capsys):
+    """No ``NaN`` in ``--json`` (strict readers such as JavaScript's ``JSON.parse`` refuse it): the flux
+    observer has no covariance, so its NEES is not a number, written ``null``."""
+
+    def refuse(name: str) -> None:
+        raise AssertionError(f"{name} in --json output")
+
+    args = ["compare", "--scenario", "seed-ptheta-1", "--estimator", "flux-observer,ekf", "--runs", "2"]
+    code, out, _ = run(capsys, *args, "--horizon", "0.01", "--json")
+    assert code == 0
+    records = json.loads(out, parse_constant=refuse)
+    assert [r["nees_mean"] is None for r in records] == [True, False]
+
+
 def test_compare_table_and_out_folder(capsys, tmp_path):
     code, out, _ = run(
         capsys,
@@ -107,7 +121,6 @@ def test_compare_table_and_out_folder(capsys, tmp_path):
     assert [r["runs"] for r in json.loads((tmp_path / "res" / "summary.json").read_text())] == [6, 6]
 
 
-
 def test_compare_table_of_a_scenario_file(capsys, tmp_path):
     """A scenario given as a file is tabled under its own name (the table once looked it up by the path and
     failed with an IndexError after the whole computation)."""
@@ -121,6 +134,8 @@ def test_compare_table_of_a_scenario_file(capsys, tmp_path):
     tables = [line.split(":")[0] for line in out.splitlines() if " runs x " in line]
     assert tables == ["seed-ptheta-1", "seed-ptheta-10"]
     assert out.count("\npi ") == 2
+
+
 def test_compare_json_matches_the_api(capsys):
     from pmsm.simulation import run_study
 

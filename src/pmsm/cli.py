@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import json
 import math
 import re
 import sys
@@ -30,6 +29,7 @@ from typing import Annotated, Any
 import typer
 
 from pmsm import __version__
+from pmsm.console import json_text
 
 __all__ = ["UserError", "app", "command", "fail", "main", "parse_names", "parse_values"]
 
@@ -426,7 +426,7 @@ def compare_cmd(
                 e.kept = "no file was written (--out DIR keeps every finished chunk)"
             raise
     if as_json:
-        typer.echo(json.dumps(records, indent=1))
+        typer.echo(json_text(records))
         return
     for sc in dict.fromkeys(r["scenario"] for r in records):  # a scenario file's records carry its own name
         _compare_table(sc, [r for r in records if r["scenario"] == sc], wide)
@@ -624,7 +624,7 @@ def tune_cmd(
             progress=lambda done, total: prog.update(done), chunk_size=_chunk(runs, n, None),
         )  # fmt: skip
     if as_json:
-        typer.echo(json.dumps(records, indent=1))
+        typer.echo(json_text(records))
         return
     from pmsm.console import Column
 
@@ -678,7 +678,7 @@ def bench_cmd(
         "controllers": {c: {e: bench_single(c, steps, estimator=e) for e in ests} for c in ctrls},
     }
     if as_json:
-        typer.echo(json.dumps(result, indent=1))
+        typer.echo(json_text(result))
         return
     typer.echo(f"single trajectory (1 thread, plant + EKF + PI): {single / 1e6:.2f} M steps/s")
     typer.echo(

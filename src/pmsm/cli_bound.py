@@ -6,12 +6,13 @@ Registered on the app in :mod:`pmsm.cli`; user errors are ``ValueError`` with on
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from pmsm.console import json_text
 
 __all__ = ["bound_cmd"]
 
@@ -61,7 +62,7 @@ def bound_cmd(
     write_table(out, res.columns())
     s = res.summary()
     if as_json:
-        typer.echo(json.dumps(s, indent=1))
+        typer.echo(json_text(s))
         return
     typer.echo(
         f"{res.scenario} {res.controller}/{res.estimator}: {res.used} runs x {res.horizon_s:g} s, seed {seed}"

@@ -13,6 +13,8 @@ Kept free of heavy imports (a command's start-up time is the user's wait, benchm
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import shutil
 import sys
@@ -20,7 +22,7 @@ import time
 from dataclasses import dataclass
 from typing import IO
 
-__all__ = ["Column", "Progress", "render_table", "table_width"]
+__all__ = ["Column", "Progress", "json_text", "render_table", "table_width"]
 
 
 def _is_tty(stream: IO[str]) -> bool:
@@ -175,3 +177,21 @@ def render_table(
         note = f"(more with --wide: {', '.join(left)})"
         out.append(note if width is None or len(note) <= width else note[: max(width - 4, 1)] + "...)")
     return "\n".join(out)
+
+
+def _finite_or_none(v: object) -> object:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite_or_none(x) for x in v]
+    return v
+
+
+def json_text(obj: object) -> str:
+    """``obj`` as strict JSON for ``--json``: a float that is not a number (NaN, an infinity) is ``null``.
+
+    Python's ``json`` writes ``NaN``, which JSON lacks: JavaScript's ``JSON.parse`` and other strict readers
+    refuse the whole document. Stores keep their own files as they are; this is the commands' stdout."""
+    return json.dumps(_finite_or_none(obj), indent=1, allow_nan=False)
