@@ -319,3 +319,22 @@ def test_estimator_options_reach_the_estimators(capsys, tmp_path, monkeypatch):
 
     ref = run_study("seed-ptheta-10", estimator="mpf", runs=3, horizon_s=0.01, estimator_options={"particles": 16})
     assert json.loads(out)[1]["loss_mean"] == ref.summary["loss_mean"]
+
+
+def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
+    """Memory that a command would need is refused before the work, naming what to change; memory that runs
+    out regardless is one line naming the command's own options."""
+    span = tmp_path / "span.csv"
+    span.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n0,0.1,0.1,1,1\n1e6,0.1,0.1,1,1\n")
+    code, _, err = run(capsys, "estimate", str(span), "--resample", "--out", str(tmp_path / "e.csv"))
+    assert code == 2 and "resampling" in err and "8000000001 samples needs about" in err and err.count("\n") == 1
+    assert not (tmp_path / "e.csv").exists()
+    code, _, err = run(capsys, "bench", "--batch-runs", "2", "--steps", "99999999999999", "--controllers", "")
+    assert code == 2 and "--steps must be from 4 to 10000000" in err
+
+    def exhausted(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr("pmsm.simulation.simulate", exhausted)
+    code, _, err = run(capsys, "simulate", "--horizon", "0.01", "--out", str(tmp_path / "r.csv"))
+    assert (code, err) == (2, "error: out of memory; lower --horizon\n")

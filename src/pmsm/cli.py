@@ -528,7 +528,7 @@ def estimate_cmd(
     eoptions = _estimator_options([estimator], eopt, cfg)[estimator]
     inputs = (recorded, config) if config else (recorded,)
     _out_file(out, suffixes=_TRAJECTORY_SUFFIXES, inputs=inputs)
-    from pmsm.io import check_time_step, read_memory, read_recorded, write_table
+    from pmsm.io import RESAMPLE_ROW_BYTES, check_time_step, read_memory, read_recorded, resampled_rows, write_table
     from pmsm.io import resample as resample_recording
     from pmsm.simulation import diverged_at, estimate_offline, offline_memory
 
@@ -536,6 +536,9 @@ def estimate_cmd(
     rec = read_recorded(recorded)
     dt = cfg.motor.dt
     if resample:
+        n = resampled_rows(rec, dt)  # the grid and the filter over it, before either is built
+        need = n * RESAMPLE_ROW_BYTES + offline_memory(n)
+        _memory(need, f"resampling {recorded} onto {n} samples", "resample a shorter span (split the recording)")
         rec = resample_recording(rec, dt)
     else:
         check_time_step(rec, dt, name=str(recorded))
@@ -641,6 +644,9 @@ def tune_cmd(
     typer.echo("best: " + " ".join(f"--{'lambda' if k == 'lam' else k} {x:g}" for k, x in best.items()))
 
 
+BENCH_MAX_STEPS = 10**7  # a run of 21 minutes of drive time; the measurement repeats it 3 x 8 times
+
+
 @command("bench")
 def bench_cmd(
     batch_runs: Annotated[int, typer.Option(help="runs in the batch measurement")] = 2000,
@@ -655,10 +661,10 @@ def bench_cmd(
 ) -> None:
     """Closed-loop steps per second (plant + EKF + PI): one trajectory on one thread, and a batch on all cores
     (in blocks of runs, and one run after another)."""
-    from pmsm.simulation import MAX_STEPS, study_memory
+    from pmsm.simulation import study_memory
 
     _check_count("--batch-runs", batch_runs, 1)
-    _check_count("--steps", steps, 4, MAX_STEPS - 1)
+    _check_count("--steps", steps, 4, BENCH_MAX_STEPS)
     _memory(study_memory(batch_runs), f"--batch-runs {batch_runs}", "lower --batch-runs")
     ctrls = parse_names(controllers, "controller", flag="--controllers") if controllers.strip() else []
     ests = parse_names(estimators, "estimator", flag="--estimators")
@@ -757,6 +763,18 @@ def _click_message(e: Exception, args: list[str]) -> str:
     return f"{msg} (see `{where} --help`)"
 
 
+#: What to lower when a command runs out of memory that its checks could not foresee.
+_MEMORY_FIX = {
+    "compare": "lower --runs or --horizon",
+    "tune": "lower --runs or --horizon, or give fewer grid values",
+    "bound": "lower --runs or --horizon",
+    "simulate": "lower --horizon",
+    "estimate": "split the recording into smaller files",
+    "bench": "lower --batch-runs or --steps",
+    "study": "lower the study's runs or chunk_runs",
+}
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app; every user error becomes one line on stderr and exit code 2, Ctrl-C one line
     and exit code 130.
@@ -777,7 +795,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {_one_line(e)}", file=sys.stderr)
         sys.exit(EXIT_USER)
     except MemoryError:
-        print("error: out of memory; lower --runs or --horizon", file=sys.stderr)
+        fix = _MEMORY_FIX.get(args[0] if args else "", "ask for less work")
+        print(f"error: out of memory; {fix}", file=sys.stderr)
         sys.exit(EXIT_USER)
     except OSError as e:  # the file system refused a write the checks could not foresee (disk full, ...)
         where = f"{e.filename}: " if e.filename else ""

@@ -28,6 +28,7 @@ import pyarrow.parquet as pq
 __all__ = [
     "READ_FORMATS",
     "REQUIRED_COLUMNS",
+    "RESAMPLE_ROW_BYTES",
     "WRITE_FORMATS",
     "ParquetSink",
     "Recorded",
@@ -38,6 +39,7 @@ __all__ = [
     "read_recorded",
     "recover_parts",
     "resample",
+    "resampled_rows",
     "write_table",
 ]
 
@@ -506,6 +508,17 @@ def check_time_step(rec: Recorded, dt: float, *, name: str = "recording", rtol: 
     )
 
 
+def resampled_rows(rec: Recorded, dt: float) -> int:
+    """Rows of :func:`resample`'s grid, computed without building it (to check its memory first)."""
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    return int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
+
+
+#: Bytes per row that :func:`resample` holds at its peak: the grid, the currents, the voltages, the indices.
+RESAMPLE_ROW_BYTES = 8 * (1 + 2 + 2 + 2 + 1)
+
+
 def resample(rec: Recorded, dt: float) -> Recorded:
     """``rec`` on the grid ``t_0 + k dt`` up to its last sample: currents interpolated linearly, voltages held.
 
@@ -514,10 +527,8 @@ def resample(rec: Recorded, dt: float) -> Recorded:
     interpolation averages neighbouring samples, which lowers their noise: the filter's ``R`` then overstates
     it (the estimate is conservative, not wrong).
     """
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    n = resampled_rows(rec, dt)
     span = float(rec.t[-1] - rec.t[0])
-    n = int(np.floor(span / dt * (1 + 1e-12))) + 1
     if n < 2:
         raise RecordedDataError(f"the recording spans {_duration(span)}, less than one step of {_duration(dt)}")
     t = rec.t[0] + dt * np.arange(n)
