@@ -154,3 +154,18 @@ def test_unknown_names_and_missing_files(tmp_path):
         get_scenario("nope")
     with pytest.raises(ScenarioError, match="cannot read scenario file"):
         get_scenario(str(tmp_path / "missing.toml"))
+
+
+def test_a_truth_unstable_over_the_drive_is_one_line_naming_the_parameter(tmp_path, capsys):
+    """``Lq`` is valid alone but makes the plant's Euler step unstable with the drive's ``Rs`` and ``dt``: one
+    line naming the scenario, ``truth.motor`` and both mends (it was pydantic's whole dump, saying only
+    "reduce dt")."""
+    f = tmp_path / "sal.toml"
+    f.write_text('name = "sal"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n'
+                 '[truth]\nplant = "salient-dq"\nmotor = {Lq = 1e-300}\n')  # fmt: skip
+    with pytest.raises(SystemExit) as exc:
+        main(["compare", "--scenario", str(f), "--runs", "2", "--horizon", "0.01", "--estimator", "ekf"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1
+    assert err.startswith("error: scenario 'sal': truth.motor over the drive: Rs*dt/Lq = 3.5e+295 >= 2")
+    assert err.endswith("unstable; raise Lq or reduce dt\n")

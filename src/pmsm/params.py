@@ -170,7 +170,8 @@ class DriveConfig(BaseModel):
         for L, name in ((m.Ls, "Ls"), (m.L_d, "Ld"), (m.L_q, "Lq")):
             if m.Rs * m.dt / L >= 2.0:
                 raise ValueError(
-                    f"Rs*dt/{name} = {m.Rs * m.dt / L:.3g} >= 2: the Euler discretisation is unstable; reduce dt"
+                    f"Rs*dt/{name} = {m.Rs * m.dt / L:.3g} >= 2: the Euler discretisation is unstable; raise {name} or "
+                    "reduce dt"
                 )
         return self
 

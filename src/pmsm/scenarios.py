@@ -230,8 +230,13 @@ class Truth(BaseModel):
         """The nominal drive with this truth's motor parameters (validated as a whole)."""
         if not self.motor:
             return nominal
-        motor = MotorParams(**{**nominal.motor.model_dump(), **self.motor})
-        return DriveConfig(motor=motor, noise=nominal.noise, limit=nominal.limit, T_L=nominal.T_L)
+        try:
+            motor = MotorParams(**{**nominal.motor.model_dump(), **self.motor})
+            return DriveConfig(motor=motor, noise=nominal.noise, limit=nominal.limit, T_L=nominal.T_L)
+        except ValidationError as e:  # the truth's parameters are valid alone but not with this drive's
+            raise ValueError(
+                f"truth.motor over the drive: {e.errors()[0]['msg'].removeprefix('Value error, ')}"
+            ) from None
 
 
 class Scenario(BaseModel):

@@ -124,7 +124,10 @@ def prepare_loop(
     config = config or DriveConfig()
     cp = ctrl.make_params(config, **_options(ctrl, "controller", controller_options))
     ep = est.make_params(config, **_options(est, "estimator", estimator_options))
-    plant_config = truth.plant_config(config)
+    try:
+        plant_config = truth.plant_config(config)
+    except ValueError as e:
+        raise ValueError(f"scenario {sc.name!r}: {e}") from None
     plant_opts = {"n_sub": truth.n_sub} if "n_sub" in pl.options else {}
     sensor = truth.sensor
     return Loop(
