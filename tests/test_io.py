@@ -328,6 +328,9 @@ def test_parquet_errors(tmp_path: Path) -> None:
     pq.write_table(pa.table({**cols, "t": pa.array([[1.0]] * 5)}), p)
     _err(p, "'t'", "type")
 
+    pq.write_table(pa.table({**cols, "i_beta": pa.array([2**63 - 1] * 5, pa.uint64())}), p)  # beyond float64's 2^53
+    _err(p, "'i_beta' (uint64)", "float64 cannot hold exactly", "store it as float64")
+
 
 @pytest.mark.parametrize("ext", [".parquet", ".mat"])
 @pytest.mark.parametrize("content", [b"", b"this is not a binary data file\n" * 20, b"PAR1\x00\x00garbagePAR1"])

@@ -333,7 +333,16 @@ def _read_parquet(p: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, 
                 row=first + 1,
             )
         if pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_decimal(typ):
-            cols[c] = np.asarray(col.cast(pa.float64()).to_numpy(zero_copy_only=False), dtype=np.float64)
+            try:
+                as_float = col.cast(pa.float64())
+            except pa.ArrowInvalid as exc:  # an integer beyond 2^53 or a decimal that float64 cannot hold
+                raise RecordedDataError(
+                    f"{name}: column {label!r} ({typ}) has a value that float64 cannot hold exactly "
+                    f"({str(exc).splitlines()[0]}); store it as float64",
+                    path=name,
+                    column=label,
+                ) from None
+            cols[c] = np.asarray(as_float.to_numpy(zero_copy_only=False), dtype=np.float64)
         elif pa.types.is_string(typ) or pa.types.is_large_string(typ):
             texts[c] = col.to_pylist()
         else:
