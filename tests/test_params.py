@@ -195,3 +195,12 @@ def test_psd_factor_of_a_full_covariance():
     S = M @ M.T
     F = psd_factor(S)
     np.testing.assert_allclose(F @ F.T, S, rtol=1e-12, atol=1e-13)
+
+
+def test_a_field_given_twice_in_a_configuration_is_refused():
+    """JSON readers keep the last of two equal keys silently; a drive file that says Rs twice is refused."""
+    from pmsm.params import config_from_json
+
+    with pytest.raises(ValueError, match=r"^cfg: field 'Rs' is given twice in one object; give each field once$"):
+        config_from_json('{"motor": {"Rs": 0.28, "Ls": 0.003465, "Rs": 5}}', "cfg")
+    assert config_from_json('{"motor": {"Rs": 0.5}, "T_L": 0.01}', "cfg").motor.Rs == 0.5

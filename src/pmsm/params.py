@@ -9,6 +9,7 @@ parameters, never typed in (NOTES.md, "Numbers").
 from __future__ import annotations
 
 import difflib
+import json
 import os
 from pathlib import Path
 from typing import Literal, NamedTuple
@@ -252,9 +253,26 @@ def validation_message(error: ValidationError, source: str) -> str:
     return f"{source}: {where}: {msg}"
 
 
+def _refuse_duplicate_keys(text: str | bytes, source: str) -> None:
+    def pairs(items: list[tuple[str, object]]) -> dict:
+        seen: set[str] = set()
+        for k, _ in items:
+            if k in seen:
+                raise ValueError(f"{source}: field {k!r} is given twice in one object; give each field once")
+            seen.add(k)
+        return dict(items)
+
+    try:
+        json.loads(text, object_pairs_hook=pairs)
+    except json.JSONDecodeError:
+        pass  # not JSON: the validation below says where
+
+
 def config_from_json(text: str | bytes, source: str = "configuration") -> DriveConfig:
     """A :class:`DriveConfig` from JSON, strictly: a number must be a JSON number (``"0.28"`` is refused),
-    unknown fields are refused; ``ValueError`` with one line naming the field otherwise."""
+    unknown fields are refused, and so is a field given twice (JSON readers keep the last one silently);
+    ``ValueError`` with one line naming the field otherwise."""
+    _refuse_duplicate_keys(text, source)
     try:
         return DriveConfig.model_validate_json(text, strict=True)
     except ValidationError as e:
