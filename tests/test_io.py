@@ -366,6 +366,11 @@ def test_mat_errors(tmp_path: Path) -> None:
     sio.savemat(p, {**cols, "i_alpha": cols["i_alpha"] + 1j})
     _err(p, "'i_alpha'", "real")
 
+    import scipy.sparse
+
+    sio.savemat(p, {**cols, "i_beta": scipy.sparse.csc_matrix(cols["i_beta"].reshape(-1, 1))})
+    _err(p, "'i_beta'", "sparse matrix", "full(x)")  # once called "a cell array"
+
     bad = {**cols, "u_alpha": cols["u_alpha"].copy()}
     bad["u_alpha"][2] = np.nan
     sio.savemat(p, bad)

@@ -397,7 +397,14 @@ def _read_mat(p: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, str]
     for c in REQUIRED_COLUMNS:
         label = prefix + schema[c]
         labels[c] = label
-        v = np.asarray(source[schema[c]])
+        raw = source[schema[c]]
+        if hasattr(raw, "toarray"):  # a scipy.sparse matrix (MATLAB's sparse), which asarray wraps as an object
+            raise RecordedDataError(
+                f"{name}: variable {label!r} is a sparse matrix; save it full (full(x) in MATLAB)",
+                path=name,
+                column=label,
+            )
+        v = np.asarray(raw)
         kind = v.dtype.kind
         if kind in "USO" or v.dtype.names:
             what = {"U": "text", "S": "text", "O": "a cell array"}.get(kind, "a struct")
