@@ -205,6 +205,17 @@ def _hyper(suffix: str = "") -> tuple[dict, dict]:
     return loop, dec
 
 
+def test_first_run_compile_time_is_rendered_from_the_stored_measurement():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("first_run", ROOT / "benchmarks" / "first_run.py")
+    first_run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(first_run)
+    rec = json.loads((ROOT / "docs/results/first_run.json").read_text())
+    assert rec["cells"] == 26 and rec["cold_s"] > rec["warm_s"] > 0
+    assert _block(README.read_text(), "first-run") == first_run.render(rec)
+
+
 @pytest.mark.parametrize("suffix", ["", "-gsf"])
 def test_hyperstate_tables_are_rendered_from_the_stored_results(suffix):
     ex = _hyperstate_example()
