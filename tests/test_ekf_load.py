@@ -311,7 +311,7 @@ def test_bad_load_options_are_refused_in_one_line(options, message):
     ("options", "message"),
     [
         ({"q_load": -1.0}, "q_load"),
-        ({"M": 0}, "at least 1 component"),
+        ({"M": 0}, r"M in \[1, 10000\]"),
         ({"M": 2.5}, r"M \(the number of components\) must be an integer, got 2.5"),
         ({"P0_load": math.inf}, "P0_load"),
     ],
