@@ -95,6 +95,11 @@ def build_workspace(root: Path) -> None:
         (root / name).write_text(text)
     (root / "latin1.json").write_bytes(b'{"T_L": "\xe9"}')
     (root / "cfgdir.json").mkdir()
+    study = 'scenarios = ["seed-ptheta-1"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 2\n'
+    (root / "short.toml").write_text(study + "horizon_s = 1e-6\n")
+    huge = '[{scenario = "seed-ptheta-1", runs = 10000000000000}]'  # 10^13 runs: about 2 PiB
+    (root / "huge.toml").write_text(study.replace('["seed-ptheta-1"]', huge))
+    (root / "tasks.toml").write_text(study.replace("runs = 2", "runs = 2000000\nchunk_runs = 1"))
     parts = root / "res" / "seed-ptheta-1__pi__ekf.parts"
     parts.mkdir(parents=True)
     write_table(parts / "part-000000.parquet", {"run": np.arange(3)})
@@ -112,6 +117,7 @@ def snapshot(root: Path) -> dict[str, tuple[int, int]]:
 
 S1 = ["--scenario", "seed-ptheta-1"]
 TINY = ["--runs", "2", "--horizon", "0.01"]
+RUN_BASELINE = ["study", "run", str(ROOT / "studies/readme_baseline.toml")]
 
 # (command line, text the one line must contain)
 CASES: list[tuple[list[str], str]] = [
@@ -325,6 +331,16 @@ CASES: list[tuple[list[str], str]] = [
     (["study", "run", str(ROOT / "studies/readme_baseline.toml"), "--out", "/proc/x"], "cannot write in folder"),
     (["study", "run", str(ROOT / "studies/readme_baseline.toml"), "--out", "afile"], "--out afile is a file"),
     (["study", "run", str(ROOT / "studies/readme_baseline.toml"), "--out", "res", "--scheduler", "x"], "scheduler"),
+    ([*RUN_BASELINE, "--out", "new", "--threads", "0"], "--threads must be >= 1, got 0"),
+    ([*RUN_BASELINE, "--out", "new", "--scheduler", "dask", "--workers", "0"], "--workers must be >= 1, got 0"),
+    ([*RUN_BASELINE, "--out", "new", "--scheduler", "tcp://h:1", "--threads", "2"], "is for --scheduler local"),
+    ([*RUN_BASELINE, "--out", "new", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach the Dask scheduler at"),
+    ([*RUN_BASELINE, "--out", ""], "--out is empty"),
+    ([*RUN_BASELINE, "--out", " "], "--out is empty"),
+    (["study", "run", "short.toml", "--out", "new"], "short.toml: horizon_s: horizon 1e-06 s is shorter than 4"),
+    (["study", "run", "huge.toml", "--out", "new"], "runs=10000000000000 (one cell) needs about"),
+    (["study", "run", "huge.toml", "--out", "new"], "lower runs"),
+    (["study", "run", "tasks.toml", "--out", "new"], "makes 2000000 tasks (its cells' runs / chunk_runs)"),
     (["study", "status", "nodir"], "no such folder"),
     (["study", "export", "nodir", "--netcdf", "x.nc"], "no such folder"),
     (["study", "diff", "nodir", "nodir"], "no such folder"),
@@ -341,7 +357,7 @@ CASES: list[tuple[list[str], str]] = [
     (["compare", "--estimator", "mpf", "--eopt", "particles=1.5"], "particles"),
     (["compare", "--estimator", "mpf", "--eopt", "particles=8", "--eopt", "particles=9"], "given twice"),
     (["simulate", "--estimator", "ukf", "--eopt", "alpha=x"], "--eopt alpha takes one number"),
-    (["estimate", "good.csv", "--estimator", "gsf", "--eopt", "M=0"], "at least 1 component"),
+    (["estimate", "good.csv", "--estimator", "gsf", "--eopt", "M=0"], "M in [1, 10000]"),
     (["bench", "--estimators", ""], "--estimators takes estimator names"),
     (["bench", "--json", "--bogus"], "unknown option --bogus for `pmsm bench`"),
 ]

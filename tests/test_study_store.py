@@ -210,3 +210,170 @@ def test_diff_says_a_rerun_is_identical_and_names_what_changed(tiny, tmp_path, c
     (rerun / f"{cell}.parquet").write_bytes(b"PAR1 not a table PAR1")
     code, _, err = cli(capsys, "study", "diff", str(out), str(rerun))
     assert code == 2 and err.count("\n") == 1 and f"{cell}.parquet: unreadable" in err and "resume" in err
+
+
+# --- refusals before the store is touched, and stores that must not be left behind or deleted -----------------------
+
+SMALL = """
+name = "small"
+scenarios = ["seed-ptheta-1"]
+estimators = ["ekf"]
+controllers = ["pi"]
+runs = 2
+horizon_s = 0.01
+"""
+
+
+def _one_line(code: int, out: str, err: str, *needles: str) -> None:
+    assert code == 2 and out == "" and "Traceback" not in err and err.count("\n") == 1, (code, err)
+    assert err.startswith("error: ") and all(n in err for n in needles), err
+
+
+def test_a_study_refused_for_memory_leaves_no_store(tmp_path, capsys, monkeypatch):
+    """The memory check runs before the store exists (it used to leave a failed manifest that refused the
+    corrected study), and its mend names the study file's keys."""
+    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 23 * 2**30)
+    huge = tmp_path / "huge.toml"
+    huge.write_text(SMALL.replace("runs = 2", "runs = 1000000000\nchunk_runs = 1000000000"))
+    out = tmp_path / "d"
+    code, text, err = cli(capsys, "study", "run", str(huge), "--out", str(out))
+    _one_line(code, text, err, "runs=1000000000 (one cell) needs about 238 GiB", "lower runs", "chunk_runs")
+    assert "first_run" not in err and not out.exists()
+    out.mkdir()  # a folder that was there before stays, empty
+    code, text, err = cli(capsys, "study", "run", str(huge), "--out", str(out))
+    assert code == 2 and out.is_dir() and not any(out.iterdir())
+    # a task too large for the workers of a LocalCluster together names chunk_runs and --workers
+    tasks = tmp_path / "tasks.toml"
+    tasks.write_text(SMALL.replace("runs = 2", "runs = 60000000\nchunk_runs = 60000000"))
+    dask4 = ["--scheduler", "dask", "--workers", "4"]
+    code, text, err = cli(capsys, "study", "run", str(tasks), "--out", str(out), *dask4)
+    _one_line(code, text, err, "chunk_runs=60000000 on 4 workers needs about", "lower chunk_runs", "--workers")
+    fixed = tmp_path / "fixed.toml"
+    fixed.write_text(SMALL)
+    monkeypatch.undo()
+    code, _, err = cli(capsys, "study", "run", str(fixed), "--out", str(out))
+    assert code == 0, err
+
+
+def test_a_study_file_horizon_too_short_is_refused_before_the_store(tmp_path, capsys):
+    f = tmp_path / "h.toml"
+    f.write_text(SMALL.replace("horizon_s = 0.01", "horizon_s = 1e-6"))
+    code, text, err = cli(capsys, "study", "run", str(f), "--out", str(tmp_path / "d"))
+    _one_line(code, text, err, f"{f}: horizon_s: horizon 1e-06 s is shorter than 4 samples")
+    assert not (tmp_path / "d").exists()
+
+
+class _Unreachable:
+    """A scheduler that fails when opened, as a Dask scheduler that accepts the connection but never answers."""
+
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
+
+    def __call__(self, *args, **kwargs):
+        raise self.exc
+
+
+def test_a_study_failing_before_its_first_chunk_leaves_no_store(tmp_path, capsys, monkeypatch):
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    out = tmp_path / "new"
+    code, text, err = cli(capsys, "study", "run", str(f), "--out", str(out), "--scheduler", "tcp://127.0.0.1:1")
+    _one_line(code, text, err, "cannot reach the Dask scheduler at tcp://127.0.0.1:1")  # at once, not after 30 s
+    assert not out.exists()
+    monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(ValueError("cannot reach the Dask scheduler")))
+    code, text, err = cli(capsys, "study", "run", str(f), "--out", str(out))
+    _one_line(code, text, err, "cannot reach the Dask scheduler")
+    assert not out.exists()  # the folder it created, with manifest, summary and lock, is gone
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    code, _, _ = cli(capsys, "study", "run", str(f), "--out", str(out))
+    assert code == 2 and sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # only what was there before
+    monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(KeyboardInterrupt()))
+    code, _, err = cli(capsys, "study", "run", str(f), "--out", str(out))
+    assert code == 130 and err == f"interrupted; no run had finished; nothing was kept in {out}\n"
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    monkeypatch.undo()
+    other = tmp_path / "other.toml"  # another study into the same folder: no --force needed
+    other.write_text(SMALL.replace("runs = 2", "runs = 3"))
+    code, _, err = cli(capsys, "study", "run", str(other), "--out", str(out))
+    assert code == 0, err
+
+
+def test_a_failing_resume_keeps_the_study_it_resumes(tiny, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    study, out, _ = tiny
+    kept = tmp_path / "kept"
+    shutil.copytree(out, kept)
+    (kept / f"{study.cells[0].id}.parquet").unlink()  # a cell to compute again
+    before = sorted(p.name for p in kept.iterdir())
+    monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(ValueError("cannot reach the Dask scheduler")))
+    with pytest.raises(ValueError, match="cannot reach"):
+        run_study_file(study, kept, progress=False)
+    assert sorted(p.name for p in kept.iterdir()) == before
+    m = json.loads((kept / "manifest.json").read_text())
+    assert m["invocations"][-1]["outcome"] == "failed"
+
+
+def test_out_inside_a_store_or_empty_is_refused(tiny, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    from pmsm.studyfile import load_study
+
+    _, src, _ = tiny
+    outer = tmp_path / "outer"
+    shutil.copytree(src, outer)
+    (outer / "chunks").mkdir()
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    for inner in (outer / "chunks", outer / "chunks" / "a" / "b", outer / "sub"):
+        code, text, err = cli(capsys, "study", "run", str(f), "--out", str(inner))
+        _one_line(code, text, err, f"--out {inner} lies inside the study store {outer.resolve()}")
+    argv = ["compare", "--scenario", "seed-ptheta-1", "--estimator", "ekf", "--runs", "2", "--horizon", "0.01"]
+    for inner in (outer / "chunks", outer / "sub"):  # compare checks the folder's parent first, then this
+        code, text, err = cli(capsys, *argv, "--out", str(inner))
+        _one_line(code, text, err, f"--out {inner} lies inside the study store")
+    assert sorted(p.name for p in (outer / "chunks").iterdir()) == [] and not (outer / "sub").exists()
+    monkeypatch.chdir(tmp_path)
+    code, text, err = cli(capsys, "study", "run", str(f), "--out", "")
+    _one_line(code, text, err, "--out is empty")
+    assert not (tmp_path / "manifest.json").exists()
+    # a study nested in a store by an earlier version is not deleted by the outer study's --force
+    nested = outer / "chunks" / "n"
+    run_study_file(load_study(f), tmp_path / "n", threads=1, progress=False)
+    shutil.move(tmp_path / "n", nested)
+    code, text, err = cli(capsys, "study", "run", str(f), "--out", str(outer), "--force")
+    _one_line(code, text, err, f"{nested} holds another study inside {outer}; move it elsewhere first")
+    assert (nested / "manifest.json").is_file() and (outer / "manifest.json").is_file()
+
+
+def test_export_refuses_what_netcdf3_cannot_hold_and_an_empty_store(tmp_path, capsys):
+    """A study too large for scipy's netCDF3 writer is refused before anything is read (no OverflowError after
+    filling memory); a store with no complete cell has nothing to export."""
+    big = parse_study(SMALL.replace('["seed-ptheta-1"]', '[{scenario = "seed-ptheta-1", runs = 300000000}]'))
+    Store.create(tmp_path / "big", big).close()
+    code, text, err = cli(capsys, "study", "export", str(tmp_path / "big"), "--netcdf", str(tmp_path / "b.nc"))
+    _one_line(code, text, err, "300000000 values (1 grid cells x 300000000 runs)", "netCDF3", "Parquet files")
+    Store.create(tmp_path / "empty", parse_study(SMALL)).close()
+    code, text, err = cli(capsys, "study", "export", str(tmp_path / "empty"), "--netcdf", str(tmp_path / "e.nc"))
+    _one_line(code, text, err, "no cell is complete yet, so there is nothing to export")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big", "empty"]
+
+
+def test_export_of_a_partial_store_says_how_much_is_there(tiny, tmp_path, capsys):
+    import shutil
+
+    study, out, _ = tiny
+    part = tmp_path / "part"
+    shutil.copytree(out, part)
+    (part / f"{study.cells[3].id}.parquet").unlink()
+    code, text, err = cli(capsys, "study", "export", str(part), "--netcdf", str(tmp_path / "p.nc"))
+    assert code == 0 and text == f"wrote {tmp_path / 'p.nc'}\n"
+    assert err == "note: 3 of 4 cells are complete; the others are NaN ('complete' says which)\n"
+
+
+def test_open_study_refuses_a_dataset_larger_than_memory(tiny, monkeypatch):
+    _, out, _ = tiny
+    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 1000)
+    with pytest.raises(ValueError, match=r"the dataset of .* \(4 grid cells x 30 runs x 14 columns\) needs about"):
+        open_study(out)

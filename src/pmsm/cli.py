@@ -381,7 +381,8 @@ def compare_cmd(
     eopt: EoptOpt = None,
     threads: Annotated[int | None, typer.Option(help="worker threads (default: all cores)")] = None,
     config: ConfigOpt = None,
-    out: Annotated[Path | None, typer.Option(help="results folder (a study store; resumed if interrupted)")] = None,
+    # text, not Path: Path("") is ".", and an empty --out must not make the current folder a store
+    out: Annotated[str | None, typer.Option(help="results folder (a study store; resumed if interrupted)")] = None,
     force: Annotated[bool, typer.Option("--force", help="replace a different study's results in --out")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="print only a JSON list of records on stdout")] = False,
     wide: WideOpt = False,
@@ -407,8 +408,9 @@ def compare_cmd(
     eoptions = _estimator_options(ests, eopt, cfg)
     if out is not None:
         from pmsm.paths import check_output_dir
+        from pmsm.store import check_root
 
-        check_output_dir(out, flag="--out", inputs=[config] if config else [])
+        check_output_dir(check_root(out), flag="--out", inputs=[config] if config else [])
     import tempfile
 
     from pmsm.study import run_study_file

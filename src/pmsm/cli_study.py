@@ -6,13 +6,13 @@ User errors are ``ValueError``s with one line, which :func:`pmsm.cli.main` print
 from __future__ import annotations
 
 import datetime as _dt
-import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from pmsm.cli import command
+from pmsm.console import json_text
 
 __all__ = ["register", "study_app"]
 
@@ -32,7 +32,8 @@ ThreadsOpt = Annotated[int | None, typer.Option("--threads", help="threads of --
 @command("run", study_app)
 def run_cmd(
     file: Annotated[Path, typer.Argument(help="study file (TOML)")],
-    out: Annotated[Path, typer.Option("--out", help="results folder (resumed if it holds this study)")],
+    # text, not Path: Path("") is ".", and an empty --out must not make the current folder a store
+    out: Annotated[str, typer.Option("--out", help="results folder (resumed if it holds this study)")],
     scheduler: SchedulerOpt = "local",
     workers: WorkersOpt = None,
     threads: ThreadsOpt = None,
@@ -42,17 +43,16 @@ def run_cmd(
     ] = None,
 ) -> None:
     """Run a study file into a results folder; rerun the same command to finish an interrupted study."""
-    from pmsm.schedulers import check_scheduler
-    from pmsm.study import limit_runs, run_study_file
+    from pmsm.paths import check_output_dir
+    from pmsm.store import check_root
+    from pmsm.study import check_run, limit_runs, run_study_file
     from pmsm.studyfile import load_study
 
     study = load_study(file)
     if first_runs is not None:
         study = limit_runs(study, first_runs)
-    check_scheduler(scheduler, workers, threads)
-    from pmsm.paths import check_output_dir
-
-    check_output_dir(out, inputs=[file])
+    check_run(study, scheduler, workers, threads)
+    check_output_dir(check_root(out), inputs=[file])
     res = run_study_file(study, out, scheduler=scheduler, workers=workers, threads=threads, force=force)
     typer.echo(
         f"{study.name}: {len(res.records)} cells complete in {out} ({res.runs_computed} runs computed now, "
@@ -125,7 +125,7 @@ def status_cmd(
     running = store.is_running()
     info["running"] = running
     if as_json:
-        typer.echo(json.dumps(info, indent=1))
+        typer.echo(json_text(info))
         return
     state = "complete" if counts["done"] == len(cells) else ("running" if running else "incomplete")
     typer.echo(f"study {info['study']!r} in {folder}: {state}")
@@ -160,11 +160,17 @@ def export_cmd(
     """Export the per-run results as a netCDF file (dimensions scenario, estimator, controller, option, plant, run)."""
     from pmsm.paths import check_output_file
     from pmsm.results import export_netcdf
+    from pmsm.store import Store
 
     check_output_file(netcdf, flag="--netcdf", suffixes=(".nc", ".netcdf", ".cdf"))
     if netcdf.suffix.lower() not in (".nc", ".netcdf", ".cdf"):
         raise ValueError(f"--netcdf {netcdf}: use a .nc file name")
     export_netcdf(folder, netcdf)
+    cells = Store.open(folder).status()
+    done = sum(c["state"] == "done" for c in cells)
+    if done < len(cells):  # the others are NaN in the file: say so where a person looks
+        note = f"note: {done} of {len(cells)} cells are complete; the others are NaN ('complete' says which)"
+        typer.echo(note, err=True)
     typer.echo(f"wrote {netcdf}")
 
 
@@ -184,7 +190,7 @@ def diff_cmd(
     match = len(res["identical"]) == n_cells
     if as_json:
         both = {"first": _provenance(first, a.manifest), "second": _provenance(second, b.manifest)}
-        typer.echo(json.dumps({"match": match, "cells": n_cells, **res, **both}, indent=1))
+        typer.echo(json_text({"match": match, "cells": n_cells, **res, **both}))
     else:
         same_study = a.manifest["study_sha256"] == b.manifest["study_sha256"]
         typer.echo(

@@ -27,6 +27,9 @@ from pmsm.studyfile import Cell, Study
 __all__ = ["cell_record", "export_netcdf", "open_study", "paired_records", "store_records"]
 
 DIMS = ("scenario", "estimator", "controller", "option", "plant", "run")
+#: The most float64 values scipy's netCDF3 writer puts in one variable: it records a variable's size in bytes as
+#: a signed 32-bit number.
+NETCDF_MAX_VALUES = (2**31 - 1) // 8
 
 
 def _coord(c: dict, d: str) -> str:
@@ -111,9 +114,9 @@ def open_study(root: str | Path, *, partial: bool = False):
 
     store = Store.open(root)
     cells = store.cells()
-    axes = {d: list(dict.fromkeys(_coord(c, d) for c in cells)) for d in DIMS[:-1]}
-    n_runs = max(c["runs"] for c in cells)
-    shape = (*(len(axes[d]) for d in DIMS[:-1]), n_runs)
+    axes, shape = _layout(cells)
+    n_runs = shape[-1]
+    _check_dataset_memory(store, shape)
     data: dict[str, np.ndarray] = {}
     complete = np.zeros(shape[:-1], dtype=bool)
     for c in cells:
@@ -146,10 +149,49 @@ def open_study(root: str | Path, *, partial: bool = False):
     return ds
 
 
-def export_netcdf(root: str | Path, path: str | Path) -> Path:
-    """Write :func:`open_study` to a netCDF file (netCDF3 through scipy: no HDF5 library needed)."""
-    from pmsm.io import atomic_path
+def _layout(cells: list[dict]) -> tuple[dict[str, list[str]], tuple[int, ...]]:
+    """The coordinates of the dataset's first five dimensions and its shape (the last: the most runs of a cell)."""
+    axes = {d: list(dict.fromkeys(_coord(c, d) for c in cells)) for d in DIMS[:-1]}
+    return axes, (*(len(axes[d]) for d in DIMS[:-1]), max(c["runs"] for c in cells))
 
+
+def _check_dataset_memory(store: Any, shape: tuple[int, ...]) -> None:
+    """Refuse a dataset that cannot fit in memory (a float64 array of ``shape`` per stored column)."""
+    from pmsm.simulation import check_memory
+
+    done = [c["id"] for c in store.cells() if store.is_complete(c["id"])]
+    columns = len(store.columns(done[0])) if done else 1
+    grid = math.prod(shape[:-1])
+    check_memory(
+        8 * math.prod(shape) * columns,
+        f"the dataset of {store.root} ({grid} grid cells x {shape[-1]} runs x {columns} columns)",
+        f"read the cells' Parquet files ({store.root}/<cell>.parquet) one at a time instead",
+    )
+
+
+def export_netcdf(root: str | Path, path: str | Path) -> Path:
+    """Write :func:`open_study` to a netCDF file (netCDF3 through scipy: no HDF5 library needed).
+
+    ``ValueError`` (one line, nothing written) for a store with no complete cell, and for one whose variables
+    would exceed what netCDF3 can hold (:data:`NETCDF_MAX_VALUES` values each)."""
+    from pmsm.io import atomic_path
+    from pmsm.store import Store
+
+    store = Store.open(root)
+    cells = store.cells()
+    _, shape = _layout(cells)
+    values = math.prod(shape)
+    if values > NETCDF_MAX_VALUES:  # checked before open_study allocates the arrays
+        raise ValueError(
+            f"{root}: its per-run variables would hold {values} values ({math.prod(shape[:-1])} grid cells x "
+            f"{shape[-1]} runs), more than netCDF3 takes in one variable ({NETCDF_MAX_VALUES}, 2 GiB); "
+            f"read the cells' Parquet files ({root}/<cell>.parquet) instead"
+        )
+    if not any(store.is_complete(c["id"]) for c in cells):
+        raise ValueError(
+            f"{root}: no cell is complete yet, so there is nothing to export; "
+            "finish the study first (the same `pmsm study run` command resumes it)"
+        )
     ds = open_study(root)
     ds["complete"] = ds["complete"].astype(np.int8)  # netCDF3 has no boolean type
     p = Path(path)

@@ -13,6 +13,11 @@ name (:func:`pmsm.io.atomic_path`), so a file under a final name is always compl
 of work: its runs and their noise are fixed by the study alone, so resuming means running the chunks
 that have no file yet; a cell's final file is the merge of its chunks in run order, after which the
 chunk folder is removed. Stray temporaries of a killed writer are removed when the store is opened.
+
+Every reader (``pmsm study status|export|diff``, ``pmsm report``, :mod:`pmsm.results`) opens the folder
+through :meth:`Store.open`, which checks the manifest's shape and hash, and reads rows through
+:meth:`Store.read_cell`, which checks them against the manifest's cell: a damaged or edited store is one line
+saying which file and what to do, never a traceback or a table of the wrong runs.
 """
 
 from __future__ import annotations
@@ -28,20 +33,22 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 from pmsm.io import atomic_path
-from pmsm.studyfile import Study
+from pmsm.studyfile import Study, study_hash
 
-__all__ = ["FORMAT", "Store", "compare_stores", "git_commit", "now"]
+__all__ = ["FORMAT", "Store", "check_root", "compare_stores", "git_commit", "now"]
 
 FORMAT = "pmsm-study/1"
 _CHUNK = re.compile(r"^runs-(\d+)-(\d+)\.parquet$")
 _META = b"pmsm.meta"  # JSON in each Parquet file's schema metadata: compute time, horizon, plant
+_STORE_PARTS = ("manifest.json", "summary.json", "chunks", "analysis", ".lock")
 
 
 def now() -> str:
@@ -81,6 +88,108 @@ def _versions() -> dict[str, str]:
     }
 
 
+# ---- the manifest's shape -----------------------------------------------------------------------------------
+# What the readers index, checked once where the manifest is read; unknown keys are allowed (a later version
+# may add some). Strict: a JSON string is not a number, null not an object.
+
+
+def _iso(text: str) -> str:
+    _dt.datetime.fromisoformat(text)  # ValueError: pydantic reports it at its key
+    return text
+
+
+_Time = Annotated[str, AfterValidator(_iso)]
+
+
+class _Shape(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+
+
+class _CellShape(_Shape):
+    id: str = Field(pattern=r"^[\w\-=,+][\w\-.=,+]*$")  # a file name in the store, never a path
+    scenario: str
+    estimator: str
+    controller: str
+    option: str
+    plant: str | None
+    estimator_options: dict[str, Any]
+    controller_options: dict[str, Any]
+    runs: int = Field(gt=0)
+
+
+class _AnalysisShape(_Shape):
+    kind: str
+
+
+class _StudyShape(_Shape):
+    name: str
+    seed: int = Field(ge=0)
+    q: float
+    horizon_s: float | None
+    chunk_runs: int = Field(gt=0)
+    config: dict[str, Any]
+    scenarios: dict[str, dict[str, Any]]
+    cells: list[_CellShape] = Field(min_length=1)
+    paired: list[Annotated[list[str], Field(min_length=2, max_length=2)]]
+    analyses: list[_AnalysisShape]
+
+
+class _StudyFileShape(_Shape):
+    path: str | None
+    text: str | None
+    sha256: str | None
+
+
+class _InvocationShape(_Shape):
+    started: _Time
+    ended: _Time | None
+    outcome: str
+    versions: dict[str, Any] = {}
+    wall_s: float | None = None
+
+
+class _ManifestShape(_Shape):
+    format: str
+    study: _StudyShape
+    study_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    study_file: _StudyFileShape
+    created: _Time
+    completed: _Time | None
+    invocations: list[_InvocationShape]
+
+
+def _shape_problem(m: dict) -> str | None:
+    """What is wrong with the manifest ``m`` (one phrase naming the key), or None."""
+    try:
+        shape = _ManifestShape.model_validate(m)
+    except ValidationError as err:
+        e = err.errors()[0]
+        key = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in e["loc"]).lstrip(".")
+        if e["type"] == "missing":
+            return f"missing key {key!r}"
+        got = e.get("input")
+        shown = f" (got {_short(repr(got))})" if not isinstance(got, dict | list) else ""
+        msg = "should be an object" if e["type"] in ("model_type", "dict_type") else e["msg"].lower()
+        return f"{key}: {msg}{shown}"
+    st = shape.study
+    ids = [c.id for c in st.cells]
+    if len(set(ids)) != len(ids):
+        return "study.cells: a cell id appears twice"
+    for i, c in enumerate(st.cells):
+        if not isinstance(st.scenarios.get(c.scenario, {}).get("given"), str):
+            return f"study.cells[{i}].scenario: {c.scenario!r} is not among study.scenarios"
+    for i, pair in enumerate(st.paired):
+        if not set(pair) <= set(ids):
+            return f"study.paired[{i}]: {pair} names a cell the study does not have"
+    if study_hash(m["study"]) != m["study_sha256"]:
+        return "its study does not match its study_sha256 (was it edited?)"
+    return None
+
+
+def _short(text: str, n: int = 60) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
 def _write_json(path: Path, obj: Any) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=1, allow_nan=True))
@@ -93,6 +202,8 @@ class Store:
         self.root = root
         self.manifest = manifest
         self._lock_fd: int | None = None
+        self._fresh = False  # create() wrote a new manifest (nothing of a study was there)
+        self._made_root = False  # create() made the folder itself
 
     # ---- opening --------------------------------------------------------------------------------------------
 
@@ -107,6 +218,9 @@ class Store:
             raise ValueError(f"{p}: unreadable manifest ({e}); use another folder or --force") from None
         if not isinstance(m, dict) or m.get("format") != FORMAT:
             raise ValueError(f"{p}: not a pmsm study manifest ({FORMAT}); use another folder or --force")
+        problem = _shape_problem(m)
+        if problem is not None:
+            raise ValueError(f"{p}: unreadable manifest ({problem}); use another folder or --force")
         return m
 
     @classmethod
@@ -127,11 +241,13 @@ class Store:
         """Open ``root`` to run ``study``: a new store, or the same study's to resume.
 
         A folder holding another study, or results without a manifest, is refused unless ``force``, which
-        removes what a store consists of (nothing else) and starts afresh.
+        removes what a store consists of (nothing else) and starts afresh; a folder inside another store is
+        refused always (:func:`check_root`). :meth:`discard` undoes a new store that got no result.
         """
-        root = Path(root)
+        root = check_root(root)
         if root.exists() and not root.is_dir():
             raise ValueError(f"{root}: exists and is not a folder; choose another --out")
+        made_root = not root.exists()
         m = None
         try:
             m = cls.read_manifest(root)
@@ -152,8 +268,14 @@ class Store:
         store = cls(root, m or {})
         store._lock()
         if force and (m is None or m["study_sha256"] != study.sha256):
-            store._clear()
+            try:
+                store._clear()
+            except ValueError:
+                store.close()
+                raise
             m = None
+        store._made_root = made_root
+        store._fresh = m is None
         if m is None:
             m = {
                 "format": FORMAT,
@@ -204,13 +326,42 @@ class Store:
             self._lock_fd = None
 
     def _clear(self) -> None:
-        for p in self.root.iterdir():
-            if (
-                p.name in ("manifest.json", "summary.json", "chunks", "analysis")
-                or p.suffix == ".parquet"
-                or (p.is_dir() and p.name.endswith(".parts"))
-            ):
+        doomed = [
+            p
+            for p in self.root.iterdir()
+            if p.name in ("manifest.json", "summary.json", "chunks", "analysis")
+            or p.suffix == ".parquet"
+            or (p.is_dir() and p.name.endswith(".parts"))
+        ]
+        # a study nested in a folder of ours (made before that was refused) is not ours to delete
+        for inner in (q.parent for p in doomed if p.is_dir() for q in p.rglob("manifest.json")):
+            if _is_store(inner):
+                raise ValueError(f"{inner} holds another study inside {self.root}; move it elsewhere first")
+        for p in doomed:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+    def discard(self) -> bool:
+        """Remove what :meth:`create` made if it holds no result yet (a study that failed before its first chunk),
+        so the corrected command needs no ``--force``; True if removed. A store that was there before (this
+        study resumed) or that holds a result is kept as it is."""
+        if not self._fresh or self._holds_results():
+            return False
+        for name in _STORE_PARTS:
+            p = self.root / name
+            with contextlib.suppress(OSError):
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
+        self.close()
+        if self._made_root:
+            with contextlib.suppress(OSError):
+                self.root.rmdir()  # only when empty: nothing but ours was in it
+        return True
+
+    def _holds_results(self) -> bool:
+        return (
+            any(self.root.glob("*.parquet"))
+            or any(self.root.glob("chunks/*/runs-*.parquet"))
+            or any(self.root.glob("analysis/*.json"))
+        )
 
     def _clean_temporaries(self) -> None:
         for folder in [self.root, self.root / "analysis", *self.root.glob("chunks/*")]:
@@ -284,10 +435,7 @@ class Store:
 
     def finish_cell(self, cell_id: str, chunks: list[tuple[int, int]]) -> Path:
         """Merge a cell's chunks (all of ``chunks`` must be done) into its final file, then drop them."""
-        rows_meta = self._read([self.chunk_path(cell_id, lo, hi) for lo, hi in chunks])
-        table, meta = rows_meta
-        if not np.array_equal(table.column("run").to_numpy(), np.arange(chunks[-1][1])):
-            raise RuntimeError(f"{cell_id}: chunks do not cover runs 0..{chunks[-1][1] - 1} once each")
+        table, meta = self._read([(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in chunks])
         with atomic_path(self.cell_path(cell_id)) as tmp:
             pq.write_table(_with_meta(table, meta), tmp)
         shutil.rmtree(self.chunk_dir(cell_id), ignore_errors=True)
@@ -296,8 +444,12 @@ class Store:
         return self.cell_path(cell_id)
 
     @staticmethod
-    def _read(paths: list[Path]) -> tuple[pa.Table, dict]:
-        tables = [pq.read_table(p) for p in paths]
+    def _read(files: list[tuple[Path, int, int, bool]]) -> tuple[pa.Table, dict]:
+        """The rows of ``(path, lo, hi, chunk)`` files, each checked to hold the runs ``lo .. hi-1``, merged."""
+        tables = []
+        for path, lo, hi, chunk in files:
+            tables.append(_parquet(path, pq.read_table))
+            _check_runs(path, tables[-1], lo, hi, chunk)
         metas = [json.loads((t.schema.metadata or {}).get(_META, b"{}")) for t in tables]
         meta = {**metas[0], "wall_s": float(sum(m.get("wall_s", np.nan) for m in metas))}
         return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]), meta
@@ -306,13 +458,20 @@ class Store:
         """A cell's per-run rows and its metadata (``wall_s``: the compute time that produced them, ...);
         with ``partial`` the finished chunks of an incomplete cell. ``None`` if nothing is there."""
         if self.is_complete(cell_id):
-            paths = [self.cell_path(cell_id)]
+            files = [(self.cell_path(cell_id), 0, self._runs_of(cell_id), False)]
         elif partial and self.done_chunks(cell_id):
-            paths = [self.chunk_path(cell_id, lo, hi) for lo, hi in sorted(self.done_chunks(cell_id))]
+            files = [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
         else:
             return None
-        t, meta = self._read(paths)
+        t, meta = self._read(files)
         return {k: t.column(k).to_numpy() for k in t.column_names}, meta
+
+    def columns(self, cell_id: str) -> list[str]:
+        """The per-run columns stored for a complete cell (read from its file's footer)."""
+        return _parquet(self.cell_path(cell_id), pq.read_schema).names
+
+    def _runs_of(self, cell_id: str) -> int:
+        return next(c["runs"] for c in self.cells() if c["id"] == cell_id)
 
     # ---- analyses and summary ------------------------------------------------------------------------------
 
@@ -337,7 +496,10 @@ class Store:
         chunk_runs = self.study["chunk_runs"]
         for c in self.cells():
             if self.is_complete(c["id"]):
-                n = pq.ParquetFile(self.cell_path(c["id"])).metadata.num_rows
+                path = self.cell_path(c["id"])
+                n = _parquet(path, pq.read_metadata).num_rows
+                if n != c["runs"]:  # not "done": its rows are not the cell's runs
+                    raise ValueError(_mismatch(path, n, c["runs"]))
                 state = "done"
             else:
                 done = self.done_chunks(c["id"])
@@ -395,10 +557,55 @@ def compare_stores(a: Store, b: Store) -> dict[str, Any]:
 
 
 def _read_rows(store: Store, cell_id: str) -> dict[str, np.ndarray]:
+    return store.read_cell(cell_id)[0]  # type: ignore[index]  # complete: never None
+
+
+def check_root(root: str | os.PathLike[str], *, flag: str = "--out") -> Path:
+    """``root`` as the folder of a new or resumed store, or a one-line ``ValueError``: an empty path (it would
+    make the current folder a store) or a folder inside another study's store (whose ``--force`` would delete
+    it). ``pmsm study run`` and ``pmsm compare --out`` give it the option's text as typed."""
+    if not str(root).strip():
+        raise ValueError(f"{flag} is empty; give the results folder, e.g. {flag} results/study")
+    p = Path(root)
+    for parent in p.resolve().parents:
+        if _is_store(parent):
+            raise ValueError(f"{flag} {p} lies inside the study store {parent}; choose a folder outside it")
+    return p
+
+
+def _is_store(folder: Path) -> bool:
+    """Whether ``folder`` holds a study's manifest (a damaged one too, if results lie beside it)."""
+    p = folder / "manifest.json"
     try:
-        return store.read_cell(cell_id)[0]
+        m = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return p.is_file() and _store_like(folder)
+    return isinstance(m, dict) and m.get("format") == FORMAT
+
+
+def _parquet(path: Path, read: Any) -> Any:
+    """``read(path)`` of a store's Parquet file; a damaged one (truncated, overwritten) is a one-line error."""
+    try:
+        return read(path)
     except (OSError, ValueError) as e:  # pyarrow's errors are these
-        raise ValueError(f"{store.cell_path(cell_id)}: unreadable ({e}); delete it and resume the study") from None
+        why = re.sub(r"^Could not open Parquet input source '.*?': ", "", " ".join(str(e).split()))  # the path again
+        raise ValueError(f"{path}: unreadable ({why}); delete it and resume the study") from None
+
+
+def _mismatch(path: Path, n: int, runs: int) -> str:
+    return f"{path}: holds {n} runs, but its cell in the manifest has {runs}; delete it and resume the study"
+
+
+def _check_runs(path: Path, table: pa.Table, lo: int, hi: int, chunk: bool) -> None:
+    """The rows of ``path`` are the runs ``lo .. hi-1`` (a chunk's, by its name; a cell's, by the manifest), or a
+    one-line error naming the file: a file copied from another study would otherwise give wrong tables."""
+    got = table.column("run").to_numpy() if "run" in table.column_names else None
+    if got is not None and np.array_equal(got, np.arange(lo, hi)):
+        return
+    if not chunk and (got is None or got.size != hi - lo):
+        raise ValueError(_mismatch(path, 0 if got is None else got.size, hi - lo))
+    what = f"runs {lo}..{hi - 1} (its name)" if chunk else f"the runs 0..{hi - 1} of its cell in the manifest"
+    raise ValueError(f"{path}: does not hold {what}; delete it and resume the study")
 
 
 def _with_meta(table: pa.Table, meta: dict) -> pa.Table:

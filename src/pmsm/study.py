@@ -24,11 +24,16 @@ __all__ = [
     "ChunkTask",
     "StudyInterruptedError",
     "StudyRun",
+    "check_run",
     "limit_runs",
     "run_chunk",
     "run_study_file",
     "study_progress",
 ]
+
+
+#: The most tasks (chunks) a study may make: each is an object while it runs and a file in its store.
+MAX_TASKS = 1_000_000
 
 
 class StudyInterruptedError(KeyboardInterrupt):
@@ -114,6 +119,54 @@ def limit_runs(study: Study, first_runs: int) -> Study:
     return replace(study, cells=cells)
 
 
+def check_run(study: Study, scheduler: str, workers: int | None, threads: int | None) -> None:
+    """Everything about running ``study`` that can be refused before its store is created (one-line
+    ``ValueError``): the scheduler and its counts, the memory of a complete cell and of the tasks running at
+    once, the number of tasks (:data:`MAX_TASKS`), and a ``tcp://`` scheduler that refuses connections."""
+    from pmsm.schedulers import check_scheduler
+    from pmsm.simulation import check_memory, study_memory
+
+    # the count's own bound first: "--threads is for --scheduler local" would puzzle on local
+    if threads is not None and threads < 1 and scheduler == "local":
+        raise ValueError(f"--threads must be >= 1, got {threads}")
+    if workers is not None and workers < 1 and scheduler == "dask":
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    check_scheduler(scheduler, workers, threads)
+    where = f"{study.file_path}: " if study.file_path else ""
+    runs = max(c.runs for c in study.cells)
+    # a complete cell's rows are merged and summarised in one piece: smaller tasks would not help
+    why = " (a cell's runs are merged in memory when it completes, so a smaller chunk_runs would not help)"
+    check_memory(study_memory(runs), f"{where}runs={runs} (one cell)", "lower runs" + why if where else "lower --runs")
+    tasks = sum(-(-c.runs // study.chunk_runs) for c in study.cells)
+    if tasks > MAX_TASKS:  # each is an object in memory and a file in the store
+        raise ValueError(
+            f"{where}the study makes {tasks} tasks (its cells' runs / chunk_runs), more than {MAX_TASKS}; "
+            + ("raise chunk_runs" if study.file_path else f"lower --runs (a task is {study.chunk_runs} runs)")
+        )
+    at_once = (workers or 2) if scheduler == "dask" else 1  # a LocalCluster's tasks share this machine's memory
+    check_memory(
+        at_once * study_memory(min(study.chunk_runs, runs)),
+        f"{where}chunk_runs={study.chunk_runs}" + (f" on {at_once} workers" if at_once > 1 else ""),
+        "lower chunk_runs (runs per task; 256 by default)" + (" or --workers" if at_once > 1 else ""),
+    )
+    if scheduler.startswith("tcp://"):
+        _reach(scheduler)
+
+
+def _reach(address: str) -> None:
+    """Refuse a scheduler address that nothing listens on, at once (Dask's client retries for 30 s)."""
+    import socket
+
+    host, _, port = address[len("tcp://") :].rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
+    except OSError as e:
+        reason = e.strerror or str(e) or type(e).__name__
+        raise ValueError(
+            f"cannot reach the Dask scheduler at {address} ({reason}); is `dask scheduler` running?"
+        ) from None
+
+
 @dataclass
 class StudyRun:
     root: Path
@@ -149,11 +202,10 @@ def run_study_file(
     import pmsm
     from pmsm.analyses import run_analysis
     from pmsm.results import cell_record, paired_records
-    from pmsm.schedulers import check_scheduler
     from pmsm.schedulers import scheduler as open_scheduler
     from pmsm.store import Store
 
-    check_scheduler(scheduler, workers, threads)
+    check_run(study, scheduler, workers, threads)
     store = Store.create(out, study, force=force)
     t0 = time.perf_counter()
     computed = 0
@@ -165,7 +217,8 @@ def run_study_file(
             if store.is_complete(c.id):
                 continue
             chunks = study.chunks(c)
-            todo = [ch for ch in chunks if ch not in store.done_chunks(c.id)]
+            done_chunks = store.done_chunks(c.id)  # once: it lists the cell's folder
+            todo = [ch for ch in chunks if ch not in done_chunks]
             if not todo:
                 store.finish_cell(c.id, chunks)
                 continue
@@ -222,13 +275,17 @@ def run_study_file(
         wall = time.perf_counter() - t0
         store.end("complete", wall)
     except KeyboardInterrupt:
+        if store.discard():  # a new store with no run in it: nothing to keep, no study left to refuse another
+            raise StudyInterruptedError(f"no run had finished; nothing was kept in {out}") from None
         store.end("interrupted", time.perf_counter() - t0)
         done = sum(c["runs_done"] for c in store.status())
         raise StudyInterruptedError(
             f"{done} of {study.total_runs} runs are kept in {out}; rerun the same command to finish the study"
         ) from None
     except BaseException:
-        store.end("failed", time.perf_counter() - t0)
+        # a new store that failed before its first result goes, so the corrected command needs no --force
+        if not store.discard():
+            store.end("failed", time.perf_counter() - t0)
         raise
     finally:
         store.close()

@@ -42,7 +42,7 @@ from pmsm.params import DriveConfig
 from pmsm.plants import PLANTS
 from pmsm.scenarios import Scenario, get_scenario
 
-__all__ = ["DEFAULT_OPTION", "Cell", "Study", "load_study", "parse_study", "study_from_grid"]
+__all__ = ["DEFAULT_OPTION", "Cell", "Study", "load_study", "parse_study", "study_from_grid", "study_hash"]
 
 #: The option label of a cell whose plug-ins run with their default options.
 DEFAULT_OPTION = "default"
@@ -176,12 +176,17 @@ class Study:
 
     @property
     def sha256(self) -> str:
-        text = json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()
+        return study_hash(self.canonical())
 
     @property
     def total_runs(self) -> int:
         return sum(c.runs for c in self.cells)
+
+
+def study_hash(canonical: dict[str, Any]) -> str:
+    """The hash of a study's :meth:`Study.canonical` form (also of one read back from a manifest's JSON)."""
+    text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -394,6 +399,7 @@ def _resolve(f: _File, base: Path, stem: str, config: DriveConfig | None = None)
     excluded = [_pattern(x, f"exclude[{i}]", est_names, ctrl_names) for i, x in enumerate(f.exclude)]
     if f.horizon_s is not None and not math.isfinite(f.horizon_s):
         raise _FailError("horizon_s: must be a finite number of seconds")
+    _check_horizons(f.horizon_s, scs, config)
     cells: list[Cell] = []
     for sc in scs:
         pairs = (
@@ -436,6 +442,19 @@ def _resolve(f: _File, base: Path, stem: str, config: DriveConfig | None = None)
         paired=tuple(paired),
         analyses=tuple(analyses),
     )
+
+
+def _check_horizons(horizon_s: float | None, scs: dict[str, Scenario], config: DriveConfig) -> None:
+    """The horizon of every scenario in samples, as a run will count them: refused here, not after the store
+    is created (too short, or more samples than a run can hold)."""
+    from pmsm.simulation import horizon_steps
+
+    for name, sc in scs.items():
+        try:
+            horizon_steps(sc.horizon_s if horizon_s is None else horizon_s, config.motor.dt)
+        except ValueError as e:
+            where = "horizon_s" if horizon_s is not None else f"scenario {name!r} (its own horizon; set horizon_s)"
+            raise _FailError(f"{where}: {e}") from None
 
 
 def _matches(pattern: tuple[str, str], controller: str, estimator: str) -> bool:
