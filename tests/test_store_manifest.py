@@ -11,8 +11,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from test_study_store import cli  # the CLI in-process: (exit code, stdout, stderr)
 
-from pmsm.cli import main
 from pmsm.study import run_study_file
 from pmsm.studyfile import load_study
 
@@ -25,14 +25,6 @@ runs = 2
 horizon_s = 0.01
 """
 CELL = "seed-ptheta-1__pi__ekf"
-
-
-def cli(capsys, *argv: str) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(list(argv))
-        raise SystemExit(0)
-    out, err = capsys.readouterr()
-    return int(exc.value.code or 0), out, err
 
 
 @pytest.fixture(scope="module")
