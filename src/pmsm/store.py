@@ -208,19 +208,21 @@ class Store:
     # ---- opening --------------------------------------------------------------------------------------------
 
     @staticmethod
-    def read_manifest(root: str | Path) -> dict | None:
+    def read_manifest(root: str | Path, mend: str = "use another folder or --force") -> dict | None:
+        """The manifest of ``root`` checked (None if there is none); ``mend`` ends the one-line error: a run can
+        replace a damaged store, a reader cannot."""
         p = Path(root) / "manifest.json"
         if not p.is_file():
             return None
         try:
             m = json.loads(p.read_text())
         except (OSError, ValueError) as e:
-            raise ValueError(f"{p}: unreadable manifest ({e}); use another folder or --force") from None
+            raise ValueError(f"{p}: unreadable manifest ({e}); {mend}") from None
         if not isinstance(m, dict) or m.get("format") != FORMAT:
-            raise ValueError(f"{p}: not a pmsm study manifest ({FORMAT}); use another folder or --force")
+            raise ValueError(f"{p}: not a pmsm study manifest ({FORMAT}); {mend}")
         problem = _shape_problem(m)
         if problem is not None:
-            raise ValueError(f"{p}: unreadable manifest ({problem}); use another folder or --force")
+            raise ValueError(f"{p}: unreadable manifest ({problem}); {mend}")
         return m
 
     @classmethod
@@ -231,7 +233,9 @@ class Store:
             raise ValueError(f"{root} is a file; give the --out folder of a study")
         if not root.is_dir():
             raise ValueError(f"{root}: no such folder; give the --out folder of a study")
-        m = cls.read_manifest(root)
+        m = cls.read_manifest(
+            root, "its results cannot be trusted: run the study again (`pmsm study run` with --force)"
+        )
         if m is None:
             raise ValueError(f"{root}: holds no study (no manifest.json); give the --out folder of `pmsm study run`")
         return cls(root, m)
