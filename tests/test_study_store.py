@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -286,17 +287,27 @@ def test_a_study_failing_before_its_first_chunk_leaves_no_store(tmp_path, capsys
     assert not out.exists()  # the folder it created, with manifest, summary and lock, is gone
     out.mkdir()
     (out / "notes.txt").write_text("mine")
+    (out / "analysis").mkdir()  # a user's own folder of that name: not the store's to remove
+    (out / "analysis" / "notes.txt").write_text("mine")
+
+    def theirs() -> list[str]:
+        return sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+
     code, _, _ = cli(capsys, "study", "run", str(f), "--out", str(out))
-    assert code == 2 and sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # only what was there before
+    assert code == 2 and theirs() == ["analysis", "analysis/notes.txt", "notes.txt"]  # only what was there before
     monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(KeyboardInterrupt()))
     code, _, err = cli(capsys, "study", "run", str(f), "--out", str(out))
     assert code == 130 and err == f"interrupted; no run had finished; nothing was kept in {out}\n"
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert theirs() == ["analysis", "analysis/notes.txt", "notes.txt"]
     monkeypatch.undo()
     other = tmp_path / "other.toml"  # another study into the same folder: no --force needed
     other.write_text(SMALL.replace("runs = 2", "runs = 3"))
     code, _, err = cli(capsys, "study", "run", str(other), "--out", str(out))
     assert code == 0, err
+    pq.write_table(pa.table({"x": [1.0]}), out / "data.parquet")  # a user's file beside the cells
+    code, _, err = cli(capsys, "study", "run", str(f), "--out", str(out), "--force")  # replaces the study only
+    assert code == 0, err
+    assert {"analysis/notes.txt", "notes.txt", "data.parquet"} <= set(theirs())
 
 
 def test_a_failing_resume_keeps_the_study_it_resumes(tiny, tmp_path, capsys, monkeypatch):

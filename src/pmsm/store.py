@@ -48,7 +48,7 @@ __all__ = ["FORMAT", "Store", "check_root", "compare_stores", "git_commit", "now
 FORMAT = "pmsm-study/1"
 _CHUNK = re.compile(r"^runs-(\d+)-(\d+)\.parquet$")
 _META = b"pmsm.meta"  # JSON in each Parquet file's schema metadata: compute time, horizon, plant
-_STORE_PARTS = ("manifest.json", "summary.json", "chunks", "analysis", ".lock")
+_ANALYSIS = re.compile(r"^\d+-[\w-]+\.json$")  # analysis/<k>-<kind>.json
 
 
 def now() -> str:
@@ -329,31 +329,46 @@ class Store:
             os.close(self._lock_fd)
             self._lock_fd = None
 
+    def _ours(self) -> list[Path]:
+        """The files of this folder that a store writes (by name), and nothing else: a user's own files beside
+        or inside its folders (``analysis/notes.txt``, ``data.parquet``) are never among them."""
+        r = self.root
+        files = [r / n for n in ("manifest.json", "summary.json") if (r / n).is_file()]
+        files += [p for p in r.glob("*__*.parquet") if p.is_file()]  # cell files: scenario__controller__estimator
+        files += [p for p in r.glob("chunks/*/runs-*-*.parquet") if _CHUNK.match(p.name)]
+        files += [p for p in r.glob("analysis/*-*.json") if _ANALYSIS.match(p.name)]
+        files += [p for p in r.glob("*__*.parts/part-*.parquet") if p.is_file()]
+        return files
+
+    def _remove_ours(self) -> None:
+        for p in self._ours():
+            p.unlink()
+        for d in [
+            *self.root.glob("chunks/*"),
+            self.root / "chunks",
+            self.root / "analysis",
+            *self.root.glob("*.parts"),
+        ]:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only when empty: a folder with anything else in it stays, with that
+
     def _clear(self) -> None:
-        doomed = [
-            p
-            for p in self.root.iterdir()
-            if p.name in ("manifest.json", "summary.json", "chunks", "analysis")
-            or p.suffix == ".parquet"
-            or (p.is_dir() and p.name.endswith(".parts"))
-        ]
         # a study nested in a folder of ours (made before that was refused) is not ours to delete
-        for inner in (q.parent for p in doomed if p.is_dir() for q in p.rglob("manifest.json")):
-            if _is_store(inner):
-                raise ValueError(f"{inner} holds another study inside {self.root}; move it elsewhere first")
-        for p in doomed:
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+        for sub in ("chunks", "analysis"):
+            for q in (self.root / sub).rglob("manifest.json"):
+                if _is_store(q.parent):
+                    raise ValueError(f"{q.parent} holds another study inside {self.root}; move it elsewhere first")
+        self._remove_ours()
 
     def discard(self) -> bool:
         """Remove what :meth:`create` made if it holds no result yet (a study that failed before its first chunk),
         so the corrected command needs no ``--force``; True if removed. A store that was there before (this
-        study resumed) or that holds a result is kept as it is."""
+        study resumed) or that holds a result is kept as it is, and so is anything else in the folder."""
         if not self._fresh or self._holds_results():
             return False
-        for name in _STORE_PARTS:
-            p = self.root / name
-            with contextlib.suppress(OSError):
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
+        self._remove_ours()
+        with contextlib.suppress(OSError):
+            (self.root / ".lock").unlink()
         self.close()
         if self._made_root:
             with contextlib.suppress(OSError):
@@ -361,11 +376,7 @@ class Store:
         return True
 
     def _holds_results(self) -> bool:
-        return (
-            any(self.root.glob("*.parquet"))
-            or any(self.root.glob("chunks/*/runs-*.parquet"))
-            or any(self.root.glob("analysis/*.json"))
-        )
+        return any(p.name not in ("manifest.json", "summary.json") for p in self._ours())
 
     def _clean_temporaries(self) -> None:
         for folder in [self.root, self.root / "analysis", *self.root.glob("chunks/*")]:
