@@ -160,3 +160,17 @@ def test_missing_file_and_missing_key(tmp_path, capsys):
     p.write_text('scenarios = ["seed-ptheta-1"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\n')
     with pytest.raises(ValueError, match="missing key 'runs'"):
         load_study(p)
+
+
+def test_a_config_file_is_read_as_strictly_as_config(tmp_path):
+    """A study's ``config = "drive.json"`` refuses a field given twice, as ``--config`` does (it ran with the
+    last value), and accepts a byte-order mark, as ``--config`` does."""
+    head = 'name = "c"\nscenarios = ["seed-ptheta-1"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 2\n'
+    (tmp_path / "dup.json").write_text('{"limit": {"kind": "box", "kind": "circle"}}')
+    (tmp_path / "bom.json").write_text('\ufeff{"limit": {"kind": "box", "u_max": 50}}', encoding="utf-8")
+    f = tmp_path / "s.toml"
+    f.write_text(head + 'config = "dup.json"\n')
+    with pytest.raises(ValueError, match=r"config: 'dup.json': field 'kind' is given twice in one object"):
+        load_study(f)
+    f.write_text(head + 'config = "bom.json"\n')
+    assert load_study(f).config.limit.kind == "box"

@@ -253,7 +253,10 @@ def validation_message(error: ValidationError, source: str) -> str:
     return f"{source}: {where}: {msg}"
 
 
-def _refuse_duplicate_keys(text: str | bytes, source: str) -> None:
+def refuse_duplicate_keys(text: str | bytes, source: str) -> None:
+    """A one-line ``ValueError`` if a JSON object in ``text`` gives a key twice (readers keep the last one
+    silently); text that is not JSON passes, for the caller's parser to say where it breaks."""
+
     def pairs(items: list[tuple[str, object]]) -> dict:
         seen: set[str] = set()
         for k, _ in items:
@@ -272,7 +275,7 @@ def config_from_json(text: str | bytes, source: str = "configuration") -> DriveC
     """A :class:`DriveConfig` from JSON, strictly: a number must be a JSON number (``"0.28"`` is refused),
     unknown fields are refused, and so is a field given twice (JSON readers keep the last one silently);
     ``ValueError`` with one line naming the field otherwise."""
-    _refuse_duplicate_keys(text, source)
+    refuse_duplicate_keys(text, source)
     try:
         return DriveConfig.model_validate_json(text, strict=True)
     except ValidationError as e:

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
-from pmsm.params import DriveConfig
+from pmsm.params import DriveConfig, refuse_duplicate_keys
 from pmsm.plants import PLANTS
 from pmsm.scenarios import Scenario, get_scenario
 
@@ -253,9 +253,14 @@ def _config(value: str | dict | None, base: Path) -> DriveConfig:
     if isinstance(value, str):
         p = (base / value).resolve()
         try:
-            raw = p.read_text()
+            raw = p.read_text(encoding="utf-8-sig")  # as --config: a byte-order mark is not an error
         except OSError as e:
             raise _FailError(f"config: cannot read {value!r} ({e.strerror})") from None
+        if p.suffix.lower() != ".toml":
+            try:
+                refuse_duplicate_keys(raw, f"config: {value!r}")
+            except ValueError as e:
+                raise _FailError(str(e)) from None
         try:
             value = tomllib.loads(raw) if p.suffix.lower() == ".toml" else json.loads(raw)
         except (ValueError, tomllib.TOMLDecodeError) as e:
