@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -338,3 +339,25 @@ def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
     monkeypatch.setattr("pmsm.simulation.simulate", exhausted)
     code, _, err = run(capsys, "simulate", "--horizon", "0.01", "--out", str(tmp_path / "r.csv"))
     assert (code, err) == (2, "error: out of memory; lower --horizon\n")
+
+
+def test_a_swallowed_ctrl_c_is_still_an_interruption(capsys, monkeypatch):
+    """numba's compiler catches a KeyboardInterrupt in a ctypes callback and then fails with a RuntimeError (a
+    traceback, exit 1, once): an error after a Ctrl-C is the interruption's one line, exit 130; and a Ctrl-C that
+    vanished entirely is raised again at the next progress update."""
+    import signal
+
+    from pmsm.console import INTERRUPT, Progress
+
+    def compile_interrupted(*args, **kwargs):
+        with contextlib.suppress(KeyboardInterrupt):  # as the ctypes callback does
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+        raise RuntimeError("no compiled object yet for <Library 'run_blocks'>")
+
+    monkeypatch.setattr("pmsm.study.run_study_file", compile_interrupted)
+    code, _, err = run(capsys, "compare", "--scenario", "seed-ptheta-1", "--runs", "2", "--horizon", "0.01")
+    assert code == 130 and err.startswith("interrupted; ") and err.count("\n") == 1
+    INTERRUPT.pending = True
+    with pytest.raises(KeyboardInterrupt):
+        Progress(enabled=False).update(1)
+    assert not INTERRUPT.pending

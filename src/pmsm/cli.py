@@ -21,6 +21,7 @@ import functools
 import itertools
 import math
 import re
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -58,6 +59,7 @@ class _Session:
     """What an interruption leaves behind, kept up to date by the running command for the Ctrl-C line."""
 
     kept = "nothing was written"
+    interrupted = False  # a Ctrl-C arrived (numba's compiler can swallow the KeyboardInterrupt, then fail)
 
 
 SESSION = _Session()
@@ -777,6 +779,34 @@ _MEMORY_FIX = {
 }
 
 
+def _note_interrupts():
+    """Record each Ctrl-C in :data:`SESSION` before raising it as usual; returns the handler it replaced (None
+    off the main thread, where no handler can be set). A KeyboardInterrupt raised inside numba's compiler is
+    caught by a ctypes callback, and the compiler then fails with a RuntimeError: the flag says what it was."""
+
+    from pmsm.console import INTERRUPT
+
+    def handler(signum, frame):
+        SESSION.interrupted = INTERRUPT.pending = True
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGINT, handler)
+    except ValueError:
+        return None
+
+
+def _quiet_interrupts(hook):
+    """``sys.unraisablehook`` that drops a KeyboardInterrupt (raised where it cannot propagate, see
+    :class:`pmsm.console._Interrupt`; Python would print its traceback) and passes anything else to ``hook``."""
+
+    def quiet(unraisable) -> None:
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            hook(unraisable)
+
+    return quiet
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app; every user error becomes one line on stderr and exit code 2, Ctrl-C one line
     and exit code 130.
@@ -788,6 +818,11 @@ def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
     if not args:
         args = ["--help"]
+    from pmsm.console import INTERRUPT
+
+    SESSION.interrupted = INTERRUPT.pending = False
+    previous, unraisable = _note_interrupts(), sys.unraisablehook
+    sys.unraisablehook = _quiet_interrupts(unraisable)
     try:
         rv = command_.main(args=args, prog_name="pmsm", standalone_mode=False)
     except CommandInterruptedError:
@@ -805,13 +840,17 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {where}{e.strerror or _one_line(e)}", file=sys.stderr)
         sys.exit(EXIT_USER)
     except Exception as e:
-        if type(e).__name__ == "Abort":
+        if SESSION.interrupted or type(e).__name__ == "Abort":  # the error is the interruption's echo
             print(f"interrupted; {SESSION.kept}", file=sys.stderr)
             sys.exit(EXIT_INTERRUPTED)
         if hasattr(e, "format_message") and hasattr(e, "exit_code"):
             print(f"error: {_click_message(e, args)}", file=sys.stderr)
             sys.exit(EXIT_USER)
         raise
+    finally:
+        sys.unraisablehook = unraisable
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     if rv == EXIT_INTERRUPTED:  # Ctrl-C while click was still parsing
         print(f"interrupted; {SESSION.kept}", file=sys.stderr)
         sys.exit(EXIT_INTERRUPTED)

@@ -37,6 +37,17 @@ def _clock(s: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
+class _Interrupt:
+    """A Ctrl-C that something swallowed: numba's compiler catches a KeyboardInterrupt in a ctypes callback, an
+    object's ``__del__`` cannot raise one. The command line's handler sets :attr:`pending`, and the next
+    progress update, a safe point between chunks, raises it again."""
+
+    pending = False
+
+
+INTERRUPT = _Interrupt()
+
+
 class Progress:
     """One progress line on ``stream`` (default stderr) for one task at a time; see the module docstring."""
 
@@ -63,6 +74,9 @@ class Progress:
             self._draw()
 
     def update(self, done: int) -> None:
+        if INTERRUPT.pending:
+            INTERRUPT.pending = False
+            raise KeyboardInterrupt
         self._done = min(int(done), self._total)
         now = time.monotonic()
         if self._first is None and self._done > 0:
