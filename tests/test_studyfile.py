@@ -119,6 +119,10 @@ BAD = [
     ('[[paired]]\nreference = "pi"', "write a cell as 'controller/estimator'"),
     ('[[analysis]]\nkind = "nope"', "analysis[0].kind: unknown analysis 'nope'"),
     ('[[analysis]]\nkind = "hyperstate-decisions"\ntrajectoriez = 3', "unknown key 'analysis[0].trajectoriez'"),
+    # checked with the file, not after the whole grid has run (a correction makes it another study)
+    ('[[analysis]]\nkind = "hyperstate-decisions"\nhorizon_s = 0.0001', "analysis[0].horizon_s: 0.0001 s is shorter"),
+    ('[[analysis]]\nkind = "hyperstate-decisions"\nhorizon_s = 1e12', "analysis[0].horizon_s = 1e+12 needs about"),
+    ('[[analysis]]\nkind = "hyperstate-decisions"\ntrajectories = 100000000', "analysis[0].trajectories: input sh"),
     ("config = {motor = {Rs = -1.0}}", "config.motor.Rs"),
     ("config = {motr = {}}", "unknown key 'config.motr'"),
     ("runs = [", "not valid TOML"),

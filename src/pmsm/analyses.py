@@ -85,7 +85,7 @@ class _HyperstateParams(BaseModel):
     kind: str
     scenarios: list[str] | None = Field(None, min_length=1)  # default: the study's
     estimators: list[str] | None = Field(None, min_length=1)  # default: the study's
-    trajectories: int = Field(20, gt=0)
+    trajectories: int = Field(20, gt=0, le=100_000)  # each a closed-loop run, replayed one after another
     horizon_s: float = Field(2.0, gt=0, allow_inf_nan=False)
 
 
@@ -125,8 +125,13 @@ ANALYSES: dict[str, Analysis] = {
 }
 
 
-def check_analyses(entries: list[Any], scenarios: list[str], estimators: list[str]) -> list[dict]:
-    """Validate ``[[analysis]]`` entries; returns them with defaults filled in (``ValueError`` naming the key)."""
+def check_analyses(entries: list[Any], scenarios: list[str], estimators: list[str], dt: float = 125e-6) -> list[dict]:
+    """Validate ``[[analysis]]`` entries; returns them with defaults filled in (``ValueError`` naming the key).
+
+    With the file, not after the grid: an analysis runs once every cell is done, and a correction makes it
+    another study. ``horizon_s`` is checked in samples of ``dt`` and for the memory of one recorded run."""
+    from pmsm.simulation import check_memory, horizon_steps, trajectory_memory
+
     out = []
     for i, entry in enumerate(entries):
         key = f"analysis[{i}]"
@@ -154,6 +159,12 @@ def check_analyses(entries: list[Any], scenarios: list[str], estimators: list[st
         for e in getattr(p, "estimators", None) or []:
             if e not in estimators:
                 raise ValueError(f"{key}.estimators: {e!r} is not an estimator of the study")
+        if hasattr(p, "horizon_s"):
+            try:
+                steps = horizon_steps(p.horizon_s, dt)
+            except ValueError as e:
+                raise ValueError(f"{key}.horizon_s:{str(e).removeprefix('horizon')}") from None
+            check_memory(trajectory_memory(steps, 2), f"{key}.horizon_s = {p.horizon_s:g}", f"shorten {key}.horizon_s")
         out.append(p.model_dump())
     return out
 

@@ -430,7 +430,7 @@ def _resolve(f: _File, base: Path, stem: str, config: DriveConfig | None = None)
     from pmsm.analyses import check_analyses
 
     try:
-        analyses = check_analyses(f.analysis, list(scs), list(dict.fromkeys(e for e, _ in ests)))
+        analyses = check_analyses(f.analysis, list(scs), list(dict.fromkeys(e for e, _ in ests)), config.motor.dt)
     except ValueError as e:
         raise _FailError(str(e)) from None
     return Study(
