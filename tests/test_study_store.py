@@ -262,6 +262,10 @@ def test_a_study_file_horizon_too_short_is_refused_before_the_store(tmp_path, ca
     code, text, err = cli(capsys, "study", "run", str(f), "--out", str(tmp_path / "d"))
     _one_line(code, text, err, f"{f}: horizon_s: horizon 1e-06 s is shorter than 4 samples")
     assert not (tmp_path / "d").exists()
+    f.write_text(SMALL.replace("horizon_s = 0.01", "horizon_s = 1e12"))  # the run's profiles: 114 PiB
+    code, text, err = cli(capsys, "study", "run", str(f), "--out", str(tmp_path / "d"))
+    _one_line(code, text, err, f"{f}: a horizon of 8000000000000000 samples needs about")
+    assert err.endswith("; shorten horizon_s\n") and not (tmp_path / "d").exists()
 
 
 class _Unreachable:

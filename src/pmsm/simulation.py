@@ -47,6 +47,7 @@ __all__ = [
     "offline_memory",
     "per_run_rows",
     "prepare_loop",
+    "profile_memory",
     "run_study",
     "simulate",
     "study_memory",
@@ -211,6 +212,11 @@ def study_memory(runs: int) -> int:
     """Peak bytes of :func:`run_study` for ``runs`` runs: the metrics array, the per-run rows and the summary's
     sorted copies (about 28 float64 per run)."""
     return int(runs) * 8 * (2 * len(METRICS) + 8)
+
+
+def profile_memory(n_steps: int) -> int:
+    """Bytes of a run's request and load torque sampled over ``n_steps`` steps (held once per batch)."""
+    return (2 * int(n_steps) + 1) * 8
 
 
 def trajectory_memory(n_steps: int, copies: int = 1) -> int:

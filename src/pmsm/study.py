@@ -34,6 +34,8 @@ __all__ = [
 
 #: The most tasks (chunks) a study may make: each is an object while it runs and a file in its store.
 MAX_TASKS = 1_000_000
+MAX_THREADS = 256  # as pmsm compare --threads
+MAX_WORKERS = 256  # LocalCluster processes of --scheduler dask
 
 
 class StudyInterruptedError(KeyboardInterrupt):
@@ -124,13 +126,13 @@ def check_run(study: Study, scheduler: str, workers: int | None, threads: int | 
     ``ValueError``): the scheduler and its counts, the memory of a complete cell and of the tasks running at
     once, the number of tasks (:data:`MAX_TASKS`), and a ``tcp://`` scheduler that refuses connections."""
     from pmsm.schedulers import check_scheduler
-    from pmsm.simulation import check_memory, study_memory
+    from pmsm.simulation import check_memory, horizon_steps, profile_memory, study_memory
 
-    # the count's own bound first: "--threads is for --scheduler local" would puzzle on local
-    if threads is not None and threads < 1 and scheduler == "local":
-        raise ValueError(f"--threads must be >= 1, got {threads}")
-    if workers is not None and workers < 1 and scheduler == "dask":
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+    # the count's own bounds first: "--threads is for --scheduler local" would puzzle on local
+    if threads is not None and not 1 <= threads <= MAX_THREADS and scheduler == "local":
+        raise ValueError(f"--threads must be from 1 to {MAX_THREADS}, got {threads}")
+    if workers is not None and not 1 <= workers <= MAX_WORKERS and scheduler == "dask":
+        raise ValueError(f"--workers must be from 1 to {MAX_WORKERS} (processes on this machine), got {workers}")
     check_scheduler(scheduler, workers, threads)
     where = f"{study.file_path}: " if study.file_path else ""
     runs = max(c.runs for c in study.cells)
@@ -148,6 +150,15 @@ def check_run(study: Study, scheduler: str, workers: int | None, threads: int | 
         at_once * study_memory(min(study.chunk_runs, runs)),
         f"{where}chunk_runs={study.chunk_runs}" + (f" on {at_once} workers" if at_once > 1 else ""),
         "lower chunk_runs (runs per task; 256 by default)" + (" or --workers" if at_once > 1 else ""),
+    )
+    steps = max(
+        horizon_steps(sc.horizon_s if study.horizon_s is None else study.horizon_s, study.config.motor.dt)
+        for sc in study.scenarios.values()
+    )
+    check_memory(  # a run's request and load profiles, held by every task at once
+        at_once * profile_memory(steps),
+        f"{where}a horizon of {steps} samples",
+        "shorten horizon_s" if where else "lower --horizon",
     )
     if scheduler.startswith("tcp://"):
         _reach(scheduler)
