@@ -14,7 +14,7 @@ import pytest
 from test_study_store import cli  # the CLI in-process: (exit code, stdout, stderr)
 
 from pmsm.study import run_study_file
-from pmsm.studyfile import load_study
+from pmsm.studyfile import load_study, study_hash
 
 TEXT = """
 name = "m"
@@ -72,6 +72,17 @@ MUTATIONS: dict[str, tuple[Callable[[dict], object], str]] = {
     ),
     "started not a time": (lambda m: m["invocations"][0].__setitem__("started", 3), "invocations[0].started"),
     "cell id a path": (lambda m: m["study"]["cells"][0].__setitem__("id", "../x"), "study.cells[0].id"),
+    "started without its offset": (  # durations subtract it from aware times: a TypeError once
+        lambda m: m["invocations"][0].__setitem__("started", "2026-12-15T16:58:59"),
+        "invocations[0].started: a time with its UTC offset, as pmsm writes it",
+    ),
+    "scenario path a number (hash recomputed)": (
+        lambda m: (
+            m["study"]["scenarios"]["seed-ptheta-1"].__setitem__("path", 5),
+            m.__setitem__("study_sha256", study_hash(m["study"])),
+        ),
+        "study.scenarios.seed-ptheta-1.path",
+    ),
 }
 
 
@@ -160,3 +171,19 @@ def test_a_chunk_with_other_runs_is_named_when_the_cell_is_merged(tmp_path, caps
     chunk.unlink()
     code, _, err = cli(capsys, "study", "run", str(f), "--out", str(tmp_path / "s"))
     assert code == 0, err
+
+
+@pytest.mark.parametrize(("content", "needle"), [('{"rows": [{"a', "unreadable ("), ("[]", "not an analysis result")])
+def test_a_damaged_analysis_file_is_one_line_naming_it(content, needle, good, tmp_path):
+    from pmsm.store import Store
+
+    src, _ = good
+    store = tmp_path / "s"
+    shutil.copytree(src, store)
+    p = store / "analysis" / "0-hyperstate-decisions.json"
+    p.parent.mkdir()
+    p.write_text(content)
+    with pytest.raises(ValueError) as e:
+        Store.open(store).read_analysis(0, "hyperstate-decisions")
+    assert str(e.value).startswith(f"{p}: {needle}")
+    assert str(e.value).endswith("delete it and resume the study (the analysis runs again)")

@@ -94,7 +94,8 @@ def _versions() -> dict[str, str]:
 
 
 def _iso(text: str) -> str:
-    _dt.datetime.fromisoformat(text)  # ValueError: pydantic reports it at its key
+    if _dt.datetime.fromisoformat(text).tzinfo is None:  # ValueError: pydantic reports it at its key
+        raise ValueError("a time with its UTC offset, as pmsm writes it")  # durations subtract aware times
     return text
 
 
@@ -121,6 +122,12 @@ class _AnalysisShape(_Shape):
     kind: str
 
 
+class _ScenarioSourceShape(_Shape):
+    given: str
+    path: str | None = None
+    sha256: str | None = None
+
+
 class _StudyShape(_Shape):
     name: str
     seed: int = Field(ge=0)
@@ -128,7 +135,7 @@ class _StudyShape(_Shape):
     horizon_s: float | None
     chunk_runs: int = Field(gt=0)
     config: dict[str, Any]
-    scenarios: dict[str, dict[str, Any]]
+    scenarios: dict[str, _ScenarioSourceShape]
     cells: list[_CellShape] = Field(min_length=1)
     paired: list[Annotated[list[str], Field(min_length=2, max_length=2)]]
     analyses: list[_AnalysisShape]
@@ -169,14 +176,15 @@ def _shape_problem(m: dict) -> str | None:
             return f"missing key {key!r}"
         got = e.get("input")
         shown = f" (got {_short(repr(got))})" if not isinstance(got, dict | list) else ""
-        msg = "should be an object" if e["type"] in ("model_type", "dict_type") else e["msg"].lower()
+        text = e["msg"].removeprefix("Value error, ")
+        msg = "should be an object" if e["type"] in ("model_type", "dict_type") else text[:1].lower() + text[1:]
         return f"{key}: {msg}{shown}"
     st = shape.study
     ids = [c.id for c in st.cells]
     if len(set(ids)) != len(ids):
         return "study.cells: a cell id appears twice"
     for i, c in enumerate(st.cells):
-        if not isinstance(st.scenarios.get(c.scenario, {}).get("given"), str):
+        if c.scenario not in st.scenarios:
             return f"study.cells[{i}].scenario: {c.scenario!r} is not among study.scenarios"
     for i, pair in enumerate(st.paired):
         if not set(pair) <= set(ids):
@@ -497,8 +505,20 @@ class Store:
         _write_json(self.analysis_path(k, kind), result)
 
     def read_analysis(self, k: int, kind: str) -> dict | None:
+        """The stored result of analysis ``k`` (``{"rows": [...]}``), None if not yet run; a damaged file is a
+        one-line error naming it (the study reruns the analysis once the file is gone)."""
         p = self.analysis_path(k, kind)
-        return json.loads(p.read_text()) if p.is_file() else None
+        if not p.is_file():
+            return None
+        mend = "delete it and resume the study (the analysis runs again)"
+        try:
+            res = json.loads(p.read_text())
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{p}: unreadable ({e}); {mend}") from None
+        rows = res.get("rows") if isinstance(res, dict) else None
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise ValueError(f"{p}: not an analysis result (no list of rows); {mend}")
+        return res
 
     def write_summary(self, records: list[dict]) -> None:
         _write_json(self.root / "summary.json", records)
