@@ -349,6 +349,12 @@ def test_out_inside_a_store_or_empty_is_refused(tiny, tmp_path, capsys, monkeypa
         code, text, err = cli(capsys, *argv, "--out", str(inner))
         _one_line(code, text, err, f"--out {inner} lies inside the study store")
     assert sorted(p.name for p in (outer / "chunks").iterdir()) == [] and not (outer / "sub").exists()
+    around = tmp_path / "around"  # a store made around another: the inner one could not be resumed
+    shutil.copytree(src, around / "x" / "inner")
+    for args in (["study", "run", str(f)], argv):
+        code, text, err = cli(capsys, *args, "--out", str(around))
+        _one_line(code, text, err, f"--out {around} holds the study store {around / 'x' / 'inner'}")
+    assert sorted(p.name for p in around.iterdir()) == ["x"]
     monkeypatch.chdir(tmp_path)
     code, text, err = cli(capsys, "study", "run", str(f), "--out", "")
     _one_line(code, text, err, "--out is empty")

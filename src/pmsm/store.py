@@ -605,7 +605,34 @@ def check_root(root: str | os.PathLike[str], *, flag: str = "--out") -> Path:
     for parent in p.resolve().parents:
         if _is_store(parent):
             raise ValueError(f"{flag} {p} lies inside the study store {parent}; choose a folder outside it")
+    inner = _store_below(p)
+    if inner is not None:
+        raise ValueError(f"{flag} {p} holds the study store {inner}; choose a folder that holds none")
     return p
+
+
+def _store_below(root: Path, depth: int = 3, budget: int = 10_000) -> Path | None:
+    """A study store in a folder under ``root`` (a few levels down, a bounded number of entries: a large tree
+    is not walked), or None. A store made around it would then be refused by that store's own checks."""
+    if not root.is_dir() or (root / "manifest.json").is_file():
+        return None
+    level = [root]
+    for _ in range(depth):
+        below = []
+        for folder in level:
+            try:
+                subs = [q for q in folder.iterdir() if q.is_dir() and not q.is_symlink()]
+            except OSError:
+                continue
+            budget -= len(subs)
+            if budget < 0:
+                return None
+            for q in subs:
+                if _is_store(q):
+                    return q
+            below += subs
+        level = below
+    return None
 
 
 def _is_store(folder: Path) -> bool:
