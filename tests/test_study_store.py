@@ -398,3 +398,18 @@ def test_open_study_refuses_a_dataset_larger_than_memory(tiny, monkeypatch):
     monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 1000)
     with pytest.raises(ValueError, match=r"the dataset of .* \(4 grid cells x 30 runs x 14 columns\) needs about"):
         open_study(out)
+
+
+def test_a_cell_file_of_another_cell_with_the_same_runs_is_refused(tiny, tmp_path, capsys):
+    """The two PI and oracle cells of seed-ptheta-1 hold runs 0..19 each: a copy of one under the other's name
+    passed the run check and was reported complete; the file's metadata names the cell that wrote it."""
+    import shutil
+
+    _, src, _ = tiny
+    store = tmp_path / "s"
+    shutil.copytree(src, store)
+    victim = store / "seed-ptheta-1__oracle__ekf.parquet"
+    shutil.copyfile(store / "seed-ptheta-1__pi__ekf.parquet", victim)
+    code, text, err = cli(capsys, "study", "status", str(store))
+    _one_line(code, text, err, f"{victim}: holds the runs of another cell or study (seed-ptheta-1__pi__ekf)")
+    assert err.endswith("delete it and resume the study\n")

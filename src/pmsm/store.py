@@ -453,12 +453,13 @@ class Store:
         """Write one finished chunk (``meta``: its ``wall_s`` and what the run reported, e.g. ``horizon_s``)."""
         path = self.chunk_path(cell_id, lo, hi)
         path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {**meta, "cell": cell_id, "study_sha256": self.manifest["study_sha256"]}  # whose runs these are
         with atomic_path(path) as tmp:
             pq.write_table(_with_meta(pa.table({k: pa.array(np.asarray(v)) for k, v in rows.items()}), meta), tmp)
 
     def finish_cell(self, cell_id: str, chunks: list[tuple[int, int]]) -> Path:
         """Merge a cell's chunks (all of ``chunks`` must be done) into its final file, then drop them."""
-        table, meta = self._read([(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in chunks])
+        table, meta = self._read(cell_id, [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in chunks])
         with atomic_path(self.cell_path(cell_id)) as tmp:
             pq.write_table(_with_meta(table, meta), tmp)
         shutil.rmtree(self.chunk_dir(cell_id), ignore_errors=True)
@@ -466,14 +467,15 @@ class Store:
             (self.root / "chunks").rmdir()  # only when empty
         return self.cell_path(cell_id)
 
-    @staticmethod
-    def _read(files: list[tuple[Path, int, int, bool]]) -> tuple[pa.Table, dict]:
-        """The rows of ``(path, lo, hi, chunk)`` files, each checked to hold the runs ``lo .. hi-1``, merged."""
-        tables = []
+    def _read(self, cell_id: str, files: list[tuple[Path, int, int, bool]]) -> tuple[pa.Table, dict]:
+        """The rows of ``(path, lo, hi, chunk)`` files of cell ``cell_id``, each checked to hold the runs
+        ``lo .. hi-1`` of this cell of this study, merged."""
+        tables, metas = [], []
         for path, lo, hi, chunk in files:
             tables.append(_parquet(path, pq.read_table))
             _check_runs(path, tables[-1], lo, hi, chunk)
-        metas = [json.loads((t.schema.metadata or {}).get(_META, b"{}")) for t in tables]
+            metas.append(json.loads((tables[-1].schema.metadata or {}).get(_META, b"{}")))
+            self._check_owner(path, metas[-1], cell_id)
         meta = {**metas[0], "wall_s": float(sum(m.get("wall_s", np.nan) for m in metas))}
         return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]), meta
 
@@ -486,8 +488,22 @@ class Store:
             files = [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
         else:
             return None
-        t, meta = self._read(files)
+        t, meta = self._read(cell_id, files)
         return {k: t.column(k).to_numpy() for k in t.column_names}, meta
+
+    def _check_owner(self, path: Path, meta: dict, cell_id: str) -> None:
+        """A file's metadata names the cell and study that wrote it (files of older versions: their plant
+        only); a file copied from another cell or study, with the same run indices, is refused by name."""
+        cell = next(c for c in self.cells() if c["id"] == cell_id)
+        if (
+            meta.get("cell", cell_id) != cell_id
+            or meta.get("study_sha256", self.manifest["study_sha256"]) != self.manifest["study_sha256"]
+            or (cell["plant"] is not None and meta.get("plant", cell["plant"]) != cell["plant"])
+        ):
+            other = meta.get("cell", f"plant {meta.get('plant')}")
+            raise ValueError(
+                f"{path}: holds the runs of another cell or study ({other}); delete it and resume the study"
+            )
 
     def columns(self, cell_id: str) -> list[str]:
         """The per-run columns stored for a complete cell (read from its file's footer)."""
@@ -532,7 +548,9 @@ class Store:
         for c in self.cells():
             if self.is_complete(c["id"]):
                 path = self.cell_path(c["id"])
-                n = _parquet(path, pq.read_metadata).num_rows
+                md = _parquet(path, pq.read_metadata)
+                n = md.num_rows
+                self._check_owner(path, json.loads((md.metadata or {}).get(_META, b"{}")), c["id"])
                 if n != c["runs"]:  # not "done": its rows are not the cell's runs
                     raise ValueError(_mismatch(path, n, c["runs"]))
                 state = "done"
