@@ -413,3 +413,25 @@ def test_a_cell_file_of_another_cell_with_the_same_runs_is_refused(tiny, tmp_pat
     code, text, err = cli(capsys, "study", "status", str(store))
     _one_line(code, text, err, f"{victim}: holds the runs of another cell or study (seed-ptheta-1__pi__ekf)")
     assert err.endswith("delete it and resume the study\n")
+
+
+def test_a_study_moved_with_its_scenario_file_resumes_and_a_changed_one_is_named(tmp_path, capsys):
+    """A scenario file counts by its content, not its absolute path: the folder moved (another checkout, another
+    machine) is the same study; an edited file makes another study, and the refusal says what differs."""
+    import shutil
+
+    a = tmp_path / "a"
+    a.mkdir()
+    (a / "mine.toml").write_text('name = "mine"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\n'
+                                 "P0 = [0.01, 0.01, 0.01, 0.01]\n")  # fmt: skip
+    (a / "s.toml").write_text(SMALL.replace('scenarios = ["seed-ptheta-1"]', 'scenarios = ["mine.toml"]'))
+    code, _, err = cli(capsys, "study", "run", str(a / "s.toml"), "--out", str(a / "out"))
+    assert code == 0, err
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    code, out, err = cli(capsys, "study", "run", str(b / "s.toml"), "--out", str(b / "out"))
+    assert code == 0 and "(0 runs computed now" in out, err
+    with (b / "mine.toml").open("a") as fh:
+        fh.write("# edited\n")
+    code, text, err = cli(capsys, "study", "run", str(b / "s.toml"), "--out", str(b / "out"))
+    _one_line(code, text, err, "holds a different study ('small'", "; its scenarios differ);")

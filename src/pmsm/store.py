@@ -267,8 +267,13 @@ class Store:
             if not force:
                 raise
         if m is not None and m["study_sha256"] != study.sha256 and not force:
+            mine = study.canonical()
+            differ = [
+                k for k in mine if json.dumps(mine[k], sort_keys=True) != json.dumps(m["study"].get(k), sort_keys=True)
+            ]
+            what = f"; its {', '.join(differ)} differ" if differ else ""
             raise ValueError(
-                f"{root} holds a different study ({m['study']['name']!r}, started {m['created']}); "
+                f"{root} holds a different study ({m['study']['name']!r}, started {m['created']}{what}); "
                 "choose another --out, or --force to replace it"
             )
         if m is None and not force and root.is_dir() and _store_like(root):

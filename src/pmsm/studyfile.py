@@ -184,7 +184,17 @@ class Study:
 
 
 def study_hash(canonical: dict[str, Any]) -> str:
-    """The hash of a study's :meth:`Study.canonical` form (also of one read back from a manifest's JSON)."""
+    """The hash of a study's :meth:`Study.canonical` form (also of one read back from a manifest's JSON).
+
+    A scenario file counts by its content (``sha256``), not by where it lies: the absolute ``path`` the
+    manifest keeps (to replay from) is left out, so a study moved with its files, or run from another checkout,
+    is the same study and resumes."""
+    sources = canonical.get("scenarios") or {}
+    if any(isinstance(v, dict) and "path" in v for v in sources.values()):
+        canonical = {
+            **canonical,
+            "scenarios": {k: {f: x for f, x in v.items() if f != "path"} for k, v in sources.items()},
+        }
     text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
