@@ -361,3 +361,13 @@ def test_a_swallowed_ctrl_c_is_still_an_interruption(capsys, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         Progress(enabled=False).update(1)
     assert not INTERRUPT.pending
+
+
+def test_compare_names_its_options_not_study_file_keys(capsys, tmp_path):
+    """compare runs its command line as a study grid: an error there names --scenario, not scenarios[1]."""
+    from importlib import resources
+
+    f = tmp_path / "same.toml"
+    f.write_text((resources.files("pmsm") / "scenario_library" / "seed-ptheta-1.toml").read_text())
+    code, _, err = run(capsys, "compare", "--scenario", f"seed-ptheta-1,{f}", "--runs", "2", "--horizon", "0.01")
+    assert (code, err) == (2, "error: --scenario: scenario 'seed-ptheta-1' appears twice\n")

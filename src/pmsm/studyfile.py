@@ -29,6 +29,7 @@ import hashlib
 import itertools
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -545,5 +546,5 @@ def study_from_grid(
     )
     try:
         return _resolve(f, Path.cwd(), name, config or DriveConfig())
-    except _FailError as e:
-        raise ValueError(str(e)) from None
+    except _FailError as e:  # name the option, not the study-file key it stands for
+        raise ValueError(re.sub(r"^(scenario|estimator|controller|plant)s(\[\d+\])?", r"--\1", str(e))) from None
