@@ -30,7 +30,7 @@ from typing import Annotated, Any
 import typer
 
 from pmsm import __version__
-from pmsm.console import json_text
+from pmsm.console import INTERRUPT, json_text
 
 __all__ = ["UserError", "app", "command", "fail", "main", "parse_names", "parse_values"]
 
@@ -784,8 +784,6 @@ def _note_interrupts():
     off the main thread, where no handler can be set). A KeyboardInterrupt raised inside numba's compiler is
     caught by a ctypes callback, and the compiler then fails with a RuntimeError: the flag says what it was."""
 
-    from pmsm.console import INTERRUPT
-
     def handler(signum, frame):
         SESSION.interrupted = INTERRUPT.pending = True
         raise KeyboardInterrupt
@@ -818,8 +816,6 @@ def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
     if not args:
         args = ["--help"]
-    from pmsm.console import INTERRUPT
-
     SESSION.interrupted = INTERRUPT.pending = False
     previous, unraisable = _note_interrupts(), sys.unraisablehook
     sys.unraisablehook = _quiet_interrupts(unraisable)

@@ -45,14 +45,13 @@ def run_cmd(
     """Run a study file into a results folder; rerun the same command to finish an interrupted study."""
     from pmsm.paths import check_output_dir
     from pmsm.store import check_root
-    from pmsm.study import check_run, limit_runs, run_study_file
+    from pmsm.study import limit_runs, run_study_file
     from pmsm.studyfile import load_study
 
     study = load_study(file)
     if first_runs is not None:
         study = limit_runs(study, first_runs)
-    check_run(study, scheduler, workers, threads)
-    check_output_dir(check_root(out), inputs=[file])
+    check_output_dir(check_root(out), inputs=[file])  # run_study_file checks the rest before the store exists
     res = run_study_file(study, out, scheduler=scheduler, workers=workers, threads=threads, force=force)
     typer.echo(
         f"{study.name}: {len(res.records)} cells complete in {out} ({res.runs_computed} runs computed now, "

@@ -434,6 +434,10 @@ class Store:
     def cells(self) -> list[dict]:
         return self.study["cells"]
 
+    def cell(self, cell_id: str) -> dict:
+        """The manifest's entry of cell ``cell_id``."""
+        return next(c for c in self.cells() if c["id"] == cell_id)
+
     # ---- cells and chunks ----------------------------------------------------------------------------------
 
     def cell_path(self, cell_id: str) -> Path:
@@ -480,7 +484,7 @@ class Store:
             tables.append(_parquet(path, pq.read_table))
             _check_runs(path, tables[-1], lo, hi, chunk)
             metas.append(json.loads((tables[-1].schema.metadata or {}).get(_META, b"{}")))
-            self._check_owner(path, metas[-1], cell_id)
+            self._check_owner(path, metas[-1], self.cell(cell_id))
         meta = {**metas[0], "wall_s": float(sum(m.get("wall_s", np.nan) for m in metas))}
         return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]), meta
 
@@ -488,7 +492,7 @@ class Store:
         """A cell's per-run rows and its metadata (``wall_s``: the compute time that produced them, ...);
         with ``partial`` the finished chunks of an incomplete cell. ``None`` if nothing is there."""
         if self.is_complete(cell_id):
-            files = [(self.cell_path(cell_id), 0, self._runs_of(cell_id), False)]
+            files = [(self.cell_path(cell_id), 0, self.cell(cell_id)["runs"], False)]
         elif partial and self.done_chunks(cell_id):
             files = [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
         else:
@@ -496,12 +500,11 @@ class Store:
         t, meta = self._read(cell_id, files)
         return {k: t.column(k).to_numpy() for k in t.column_names}, meta
 
-    def _check_owner(self, path: Path, meta: dict, cell_id: str) -> None:
+    def _check_owner(self, path: Path, meta: dict, cell: dict) -> None:
         """A file's metadata names the cell and study that wrote it (files of older versions: their plant
         only); a file copied from another cell or study, with the same run indices, is refused by name."""
-        cell = next(c for c in self.cells() if c["id"] == cell_id)
         if (
-            meta.get("cell", cell_id) != cell_id
+            meta.get("cell", cell["id"]) != cell["id"]
             or meta.get("study_sha256", self.manifest["study_sha256"]) != self.manifest["study_sha256"]
             or (cell["plant"] is not None and meta.get("plant", cell["plant"]) != cell["plant"])
         ):
@@ -513,9 +516,6 @@ class Store:
     def columns(self, cell_id: str) -> list[str]:
         """The per-run columns stored for a complete cell (read from its file's footer)."""
         return _parquet(self.cell_path(cell_id), pq.read_schema).names
-
-    def _runs_of(self, cell_id: str) -> int:
-        return next(c["runs"] for c in self.cells() if c["id"] == cell_id)
 
     # ---- analyses and summary ------------------------------------------------------------------------------
 
@@ -555,7 +555,7 @@ class Store:
                 path = self.cell_path(c["id"])
                 md = _parquet(path, pq.read_metadata)
                 n = md.num_rows
-                self._check_owner(path, json.loads((md.metadata or {}).get(_META, b"{}")), c["id"])
+                self._check_owner(path, json.loads((md.metadata or {}).get(_META, b"{}")), c)
                 if n != c["runs"]:  # not "done": its rows are not the cell's runs
                     raise ValueError(_mismatch(path, n, c["runs"]))
                 state = "done"
