@@ -368,8 +368,8 @@ def test_a_closure_over_a_plain_numba_function_is_not_cached():
 def test_concurrent_cache_saves_never_send_a_key_to_another_entrys_code(tmp_path):
     """Two processes save two entries of one function at once (two closed loops compiling together), each
     from an index without the other's entry, and their four writes interleave as index A, index B, data B,
-    data A. numba numbers data files by the index it read, so both take file 1 and key B ends up on A's code
-    (the ``oracle`` loop once ran the ``pi`` one here); the project's files are named by their key."""
+    data A. numba numbers data files by the index it read, so both take file 1 and key B ends up on A's code;
+    the project's files are named by their key."""
     from pmsm.jit import _KeyedDataFile
 
     def interleaved(name_of) -> tuple:

@@ -97,9 +97,8 @@ class _KeyedDataFile(IndexDataCacheFile):
     numba numbers a function's data files in the order entries are saved: two processes that compile two
     versions of one function at the same time (two closed loops, or one kernel for two argument types) both
     take the next number, and the second file overwrites the first while the index still sends the first's
-    key to it. A later process then loads the wrong machine code for that key (seen here: the ``oracle``
-    closed loop ran the ``pi`` one). Naming the file by its key makes concurrent saves of different entries
-    write different files; the data is written (atomically) before the index, and a save lost in the index
+    key to it. A later process would then load the wrong machine code for that key. Naming the file by its
+    key makes concurrent saves of different entries write different files; the data is written (atomically) before the index, and a save lost in the index
     race is only a later recompilation, never a wrong program.
     """
 
@@ -134,6 +133,21 @@ def _key_data_files(dispatcher) -> None:
         cache_file._source_stamp = (cache_file._source_stamp, _package_digest())
 
 
+def _qualify(fn, ident: str) -> None:
+    """Give a closure with a stable identity a qualified name of its own (``<qualname>__<digest>``).
+
+    numba names a compiled function's symbol after its module, qualified name, argument types and a counter
+    that numbers the functions each process compiles (:class:`numba.core.bytecode.FunctionIdentity`). Two
+    closures of one factory with the same argument types (the ``pi`` and ``oracle`` closed loops, whose
+    parameters are both ``PIParams``; two Riccati kernels of other sizes) compiled in two processes in the
+    same order thus get the same symbol. A third process that loads both from the disk cache links the second
+    one's calls to the first one's code, and silently runs the wrong loop. With the identity's digest in the
+    name, equal symbols mean equal code. It also gives each closure its own cache index file.
+    """
+    digest = hashlib.sha256(ident.encode()).hexdigest()[:16]
+    fn.__qualname__ = f"{fn.__qualname__}__{digest}"
+
+
 def kernel(fn=None, **options):
     """``numba.njit`` with the project's settings (cached, numpy error model, safe fast-math).
 
@@ -145,6 +159,8 @@ def kernel(fn=None, **options):
         opts = {"cache": True, "error_model": "numpy", "fastmath": FASTMATH, **options}
         if ident is None and f.__closure__:
             opts["cache"] = False
+        if ident is not None and f.__closure__:
+            _qualify(f, ident)
         d = njit(**opts)(f)
         _key_data_files(d)
         if ident is not None and hasattr(d, "_set_uuid"):
