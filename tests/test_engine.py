@@ -4,6 +4,7 @@ recorded trajectory, divergence handling, tracking in the easy scenario and the 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -425,10 +426,28 @@ def test_an_index_entry_from_a_module_that_is_gone_is_a_cache_miss_not_an_error(
     assert list(IndexDataCacheFile(str(tmp_path), "loop", "stamp")._load_index()) == ["key"]  # readable again
 
 
-def test_every_closed_loop_computes_its_own_controller_after_another_was_cached():
-    """PI then the oracle in one process, with both loops in the disk cache: the oracle's runs are its own."""
-    from pmsm.simulation import run_study
+def test_each_closed_loop_runs_its_own_code_when_two_processes_cached_them(tmp_path):
+    """PI and the oracle (one factory's closures, equal argument types: both take ``PIParams``), each compiled
+    and cached by its own process from an empty cache, then loaded together by a third: each must run its own
+    code. numba names a symbol after the qualified name, the argument types and a per-process counter, so
+    without the identity's digest in the name (:func:`pmsm.jit._qualify`) both loops got one symbol and the
+    third process ran PI's loop for the oracle (``pmsm compare --controller pi,oracle``: PI's loss twice)."""
+    import subprocess
+    import sys
 
-    pi = run_study(EASY, controller="pi", runs=3, horizon_s=H_SHORT, seed=5, threads=1).per_run["speed_loss"]
-    oracle = run_study(EASY, controller="oracle", runs=3, horizon_s=H_SHORT, seed=5, threads=1).per_run["speed_loss"]
-    assert np.sum(oracle) < 0.2 * np.sum(pi)  # the oracle knows the state: far less speed error than PI on the EKF
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "NUMBA_NUM_THREADS": "1"}
+    code = (
+        "import sys\nfrom pmsm.simulation import run_study\nfor c in sys.argv[1:]:\n"
+        f"    r = run_study({EASY!r}, controller=c, runs=4, horizon_s={H_SHORT}, seed=5, threads=1)\n"
+        "    print(r.per_run['speed_loss'].sum().hex())\n"
+    )
+
+    def losses(*controllers: str) -> list[str]:
+        r = subprocess.run([sys.executable, "-c", code, *controllers], env=env, capture_output=True, text=True,
+                           timeout=600)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        return r.stdout.split()
+
+    pi, oracle = losses("pi"), losses("oracle")
+    assert float.fromhex(oracle[0]) < 0.2 * float.fromhex(pi[0])  # the oracle knows the state
+    assert losses("pi", "oracle") == pi + oracle
