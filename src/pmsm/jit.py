@@ -98,8 +98,8 @@ class _KeyedDataFile(IndexDataCacheFile):
     versions of one function at the same time (two closed loops, or one kernel for two argument types) both
     take the next number, and the second file overwrites the first while the index still sends the first's
     key to it. A later process would then load the wrong machine code for that key. Naming the file by its
-    key makes concurrent saves of different entries write different files; the data is written (atomically) before the index, and a save lost in the index
-    race is only a later recompilation, never a wrong program.
+    key makes concurrent saves of different entries write different files; the data is written (atomically)
+    before the index, and a save lost in the index race is only a later recompilation, never a wrong program.
     """
 
     def _load_index(self):
