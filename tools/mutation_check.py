@@ -11,7 +11,10 @@ which show that data and code agree, not that the code is right. A mutation that
 Writes docs/results/mutation.json (every test's outcome per mutation) and docs/mutation.md (mutation, file,
 the tests that caught it), and exits 1 if a mutation survived or the unmutated copy fails its tests.
 
-    python tools/mutation_check.py [--only NAME[,NAME]] [--list] [--jobs 1] [--render]
+    python tools/mutation_check.py [--only NAME[,NAME] [--keep-baseline]] [--list] [--jobs 1] [--render]
+
+``--only`` checks the named mutations (and the unmutated copy) and replaces their rows in the stored results,
+keeping the others.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ EKF = ["tests/test_estimators.py::test_ekf_matches_filterpy"]
 REDUCED = ["tests/test_estimators.py::test_reduced_ekf_matches_its_equations_in_numpy"]
 PI = ["tests/test_pi.py"]
 PRIOR = ["tests/test_engine.py::test_true_initial_states_follow_the_prior"]
+OWN_LOOP = ["tests/test_engine.py::test_each_closed_loop_runs_its_own_code_when_two_processes_cached_them"]
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,14 @@ M = [
     Mutation("EKF: R scaled by 0.5", "estimators/ekf.py",
              "EKFParams(coeffs(config), config.noise.Q_array, config.noise.R_array)",
              "EKFParams(coeffs(config), config.noise.Q_array, 0.5 * config.noise.R_array)", EKF),
+    # --- one process, several closed loops: each cell must run its own loop
+    Mutation("jit: closures keep numba's symbol (the first cached loop serves the second)", "jit.py",
+             "            _qualify(f, ident)\n", "            pass\n", OWN_LOOP),
+    Mutation("engine: loops keyed without the controller (one loop for pi and oracle)", "engine.py",
+             "c.init, c.step, ideal)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, "
+             "c.block_init, c.block_step)",
+             "c.init, ideal)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, c.block_init)",
+             OWN_LOOP),
 ]  # fmt: skip
 
 
@@ -205,6 +217,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="mutations checked at once (CPU is shared: default 1)")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per mutation")
     ap.add_argument("--out", type=Path, default=ROOT / "docs/mutation.md")
+    ap.add_argument("--keep-baseline", action="store_true", help="with --only: keep the stored unmutated run")
     ap.add_argument("--render", action="store_true", help="only rewrite the table from docs/results/mutation.json")
     args = ap.parse_args()
     if args.render:
@@ -216,7 +229,10 @@ def main() -> None:
             print(f"{m.name}: {m.path}: {' '.join(m.tests)}")
         return
     chosen = M if args.only is None else [m for m in M if m.name in args.only.split(",")]
-    baseline = check(None, args.timeout)
+    if args.keep_baseline and args.only is not None and RESULTS.exists():
+        baseline = json.loads(RESULTS.read_text())["baseline"]
+    else:
+        baseline = check(None, args.timeout)
     print(f"unmutated: {len(baseline['passed'])} passed, {len(baseline['failed'])} failed "
           f"({baseline['wall_s']:.0f} s)", flush=True)  # fmt: skip
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
@@ -226,19 +242,24 @@ def main() -> None:
             print(f"{m.name}: {'caught by ' + str(len(r['failed'])) if r['failed'] else 'NOT CAUGHT'} "
                   f"({r['wall_s']:.0f} s)", flush=True)  # fmt: skip
             results.append(r)
-    if args.only is None:
-        store = {
-            "baseline": {"passed": baseline["passed"], "failed": baseline["failed"], "wall_s": baseline["wall_s"]},
-            "mutations": [
-                {"name": r["mutation"].name, "path": r["mutation"].path, "old": " ".join(r["mutation"].old.split()),
-                 "new": " ".join(r["mutation"].new.split()), "failed": r["failed"], "passed": r["passed"],
-                 "wall_s": r["wall_s"]}
-                for r in results
-            ],
-        }  # fmt: skip
-        RESULTS.write_text(json.dumps(store, indent=1) + "\n")
-        args.out.write_text(render(store["mutations"], store["baseline"]))
-        print(f"wrote {RESULTS} and {args.out}")
+    rows = {
+        r["mutation"].name: {
+            "name": r["mutation"].name, "path": r["mutation"].path, "old": " ".join(r["mutation"].old.split()),
+            "new": " ".join(r["mutation"].new.split()), "failed": r["failed"], "passed": r["passed"],
+            "wall_s": r["wall_s"],
+        }
+        for r in results
+    }  # fmt: skip
+    if args.only is not None and RESULTS.exists():  # --only: the chosen rows replace theirs, the others are kept
+        kept = {m["name"]: m for m in json.loads(RESULTS.read_text())["mutations"]}
+        rows = {m.name: rows.get(m.name, kept.get(m.name)) for m in M if m.name in rows or m.name in kept}
+    store = {
+        "baseline": {"passed": baseline["passed"], "failed": baseline["failed"], "wall_s": baseline["wall_s"]},
+        "mutations": list(rows.values()),
+    }
+    RESULTS.write_text(json.dumps(store, indent=1) + "\n")
+    args.out.write_text(render(store["mutations"], store["baseline"]))
+    print(f"wrote {RESULTS} and {args.out}")
     if baseline["failed"] or any(not r["failed"] for r in results):
         sys.exit(1)
 
