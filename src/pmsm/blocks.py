@@ -35,7 +35,7 @@ from functools import cache
 import numpy as np
 
 from pmsm.engine import LOCK_ANGLE, LOCK_MIN_S, LOCK_START_S
-from pmsm.inverter import dead_time_error, limit
+from pmsm.inverter import compensate, dead_time_error, limit
 from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import chol_solve_quad
 from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
@@ -217,6 +217,7 @@ def compile_blocks(spec):
         Y = np.empty((2, B))
         Z = np.empty((n_noise, B))
         U = np.zeros((2, B))
+        UE = np.zeros((2, B))  # the voltage the estimator is told reaches the motor (pmsm.inverter.compensate)
         UA = np.zeros((2, B))  # the voltage reaching the motor
         UP = np.zeros((2, B))  # the previous command (computation delay)
         XH = np.empty((4, B))
@@ -259,6 +260,7 @@ def compile_blocks(spec):
             T_L = load[t]
             for b in range(B):
                 U[0, b], U[1, b] = limit(co, U[0, b], U[1, b])
+                U[0, b], U[1, b], UE[0, b], UE[1, b] = compensate(ap, U[0, b], U[1, b], Y[0, b], Y[1, b])
                 acc[1, b] += U[0, b] * U[0, b] + U[1, b] * U[1, b] if alive[b] else 0.0
             for b in range(B):
                 st[0] = ST[b]
@@ -289,7 +291,7 @@ def compile_blocks(spec):
                     Y[0, b], Y[1, b] = ideal_reading(sp, X[0, b], X[1, b], Z[4, b], Z[5, b])
                 else:
                     Y[0, b], Y[1, b] = reading(sp, X[0, b], X[1, b], Z[4, b], Z[5, b])
-            est_step(ep, XH, PH, ew, U, Y, NIS)
+            est_step(ep, XH, PH, ew, UE, Y, NIS)
             t += 1
             r = ref[t]
             count = t >= tail_start

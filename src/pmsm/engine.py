@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from pmsm.inverter import dead_time_error, saturate
+from pmsm.inverter import compensate, dead_time_error, saturate
 from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import chol_solve_quad
 from pmsm.plugins import AUX, Controller, Estimator, Plant
@@ -140,6 +140,7 @@ def _compile(spec: LoopSpec) -> Kernels:
         x_next = np.empty(4)
         y = np.empty(2)
         u = np.zeros(2)
+        ue = np.zeros(2)  # the voltage the estimator is told reaches the motor (pmsm.inverter.compensate)
         ua = np.zeros(2)  # the voltage reaching the motor
         u_prev = np.zeros(2)  # the previous command (computation delay)
         xh = np.empty(4)
@@ -177,6 +178,7 @@ def _compile(spec: LoopSpec) -> Kernels:
         while t < n_steps:
             ctrl_step(cp, cw, xh, Ph, x, ref, t, u)
             saturate(co, u)
+            u[0], u[1], ue[0], ue[1] = compensate(ap, u[0], u[1], y[0], y[1])
             if record:
                 est_aux(ep, ew, aux)
                 _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y, ref[t], load[t], aux)
@@ -199,7 +201,7 @@ def _compile(spec: LoopSpec) -> Kernels:
                 x[i] = x_next[i]
             x[3] = wrap_angle(x_next[3])
             sense(sp, x, z[4:6], y)
-            nis = est_step(ep, xh, Ph, ew, u, y)
+            nis = est_step(ep, xh, Ph, ew, ue, y)
             t += 1
             chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
             for i in range(4):

@@ -35,6 +35,10 @@ Example (the library's ``load-step``)::
     offset = [0.0, 0.0]                     # [A] on i_alpha, i_beta
     gain = [1.0, 1.0]
     quantization = 0.0                      # ADC step [A]; 0: none
+    [compensation]                          # the drive's side: its dead-time compensation (Compensation)
+    dead_time_voltage = 0.0                 # nominal U_dt [V] it corrects; 0: none
+    current_band = 0.05                     # [A]: the phase current's sign, smoothed over +-current_band
+    precompensate = true                    # also subtract the estimated error from the command
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from pmsm.params import DriveConfig, MotorParams, check_covariance
 
 __all__ = [
     "SCENARIOS",
+    "Compensation",
     "Inverter",
     "Prior",
     "Profile",
@@ -154,6 +159,23 @@ class Inverter(BaseModel):
     dead_time_voltage: float = Field(0.0, ge=0.0, le=50.0, description="U_dt [V]")
 
 
+class Compensation(BaseModel):
+    """The drive's dead-time compensation: what the controller side knows of the inverter (not the truth).
+
+    With a nominal ``dead_time_voltage`` ``U_c > 0`` the drive estimates the inverter's error from the measured
+    currents, ``e_hat = -U_c s(i_phase)`` per phase with the sign smoothed linearly over ``+-current_band``
+    (near zero current the true sign is unknown within the noise), pre-compensates the command with it
+    (``precompensate``) and gives the estimator the voltage it expects to reach the motor, the command plus
+    ``e_hat`` (:func:`pmsm.inverter.compensate`). The truth's own dead time (``truth.inverter``) may differ.
+    """
+
+    model_config = _STRICT
+
+    dead_time_voltage: float = Field(0.0, ge=0.0, le=50.0, description="nominal U_dt [V] the drive corrects; 0: none")
+    current_band: float = Field(0.05, gt=0.0, le=10.0, description="[A]: the sign is linear within +-current_band")
+    precompensate: bool = True
+
+
 class Sensor(BaseModel):
     """Current-sensor non-idealities: ``y = gain * i + offset + v``, then rounded to the ADC step."""
 
@@ -251,6 +273,7 @@ class Scenario(BaseModel):
     reference: Profile = Field(default_factory=lambda: Profile.constant(1.0015))
     load: Profile = Field(default_factory=lambda: Profile.constant(0.0))
     truth: Truth = Field(default_factory=Truth)
+    compensation: Compensation = Field(default_factory=Compensation)
 
     @field_validator("horizon_s", mode="before")
     @classmethod
