@@ -48,6 +48,10 @@ ESTIMATORS: Registry[Estimator] = Registry(
             "Gaussian sum of up to 9 load-aware EKFs (ekf-load) over angle hypotheses; publishes T_L_hat",
             "pmsm.estimators.gsf:GSF_LOAD",
         ),
+        "ekf-imm": (
+            "IMM of two load-aware EKFs (a nearly constant load and a jumping one); publishes T_L_hat",
+            "pmsm.estimators.imm:EKF_IMM",
+        ),
         "mpf": (
             "marginalized particle filter: particles over (omega, theta), an exact KF for the currents in each",
             "pmsm.estimators.mpf:MPF",
