@@ -86,7 +86,7 @@ def build_workspace(root: Path) -> None:
         "r_not_pd.json": '{"noise": {"R": [[1, 0], [0, -1]]}}',
         "q_text.json": '{"noise": {"Q": ["1", 0, 0, 0]}}',
         "q_shape.json": '{"noise": {"Q": [1, 2, 3]}}',
-        "unstable.json": '{"motor": {"dt": 1}}',
+        "unstable.json": '{"motor": {"dt": 0.05}}',  # within the range of dt, too long for this Rs/Ls
         "limit.json": '{"limit": {"kind": "square"}}',
         "umax.json": '{"limit": {"u_max": 0}}',
         "nan.json": '{"motor": {"J": NaN}}',

@@ -94,7 +94,7 @@ def test_non_positive_physical_parameters_are_rejected(field, value):
         MotorParams(**{field: value})
     msg = str(info.value)
     assert field in msg
-    assert "greater than 0" in msg
+    assert "is outside" in msg  # the physical range of pmsm.bounds, which starts above 0
 
 
 def test_negative_friction_rejected_zero_allowed():

@@ -99,7 +99,7 @@ BAD = [
     ("[truth]\ndelay_samples = 2\n", "truth.delay_samples"),
     ("[truth.inverter]\ndead_time_voltage = -1.0\n", "truth.inverter.dead_time_voltage"),
     ("[truth.inverter]\ndead_time = 1.0\n", "truth.inverter.dead_time: unknown key"),
-    ("[truth.sensor]\ngain = [1.0, 0.0]\n", "gains must be > 0"),
+    ("[truth.sensor]\ngain = [1.0, 0.0]\n", "truth.sensor.gain: entry 1 (i_beta): 0 is outside [0.1, 10]"),
     ("[truth.sensor]\noffset = [0.001]\n", "truth.sensor.offset"),
     ("[truth.sensor]\noffset = ['a', 0.0]\n", "truth.sensor.offset"),
     ("[truth.sensor]\nquantization = -0.01\n", "truth.sensor.quantization"),
@@ -162,10 +162,10 @@ def test_a_truth_unstable_over_the_drive_is_one_line_naming_the_parameter(tmp_pa
     "reduce dt")."""
     f = tmp_path / "sal.toml"
     f.write_text('name = "sal"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n'
-                 '[truth]\nplant = "salient-dq"\nmotor = {Lq = 1e-300}\n')  # fmt: skip
+                 '[truth]\nplant = "salient-dq"\nmotor = {Lq = 1e-5}\n')  # fmt: skip
     with pytest.raises(SystemExit) as exc:
         main(["compare", "--scenario", str(f), "--runs", "2", "--horizon", "0.01", "--estimator", "ekf"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.count("\n") == 1
-    assert err.startswith("error: scenario 'sal': truth.motor over the drive: Rs*dt/Lq = 3.5e+295 >= 2")
+    assert err.startswith("error: scenario 'sal': truth.motor over the drive: Rs*dt/Lq = 3.5 >= 2")
     assert err.endswith("unstable; raise Lq or reduce dt\n")

@@ -11,11 +11,23 @@ from __future__ import annotations
 import difflib
 import json
 import os
+import tomllib
 from pathlib import Path
 from typing import Literal, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from pmsm.bounds import STATE_KINDS, check_diagonal
+from pmsm.bounds import check as check_bound
 
 __all__ = [
     "Coeffs",
@@ -24,6 +36,7 @@ __all__ = [
     "NoiseModel",
     "VoltageLimit",
     "coeffs",
+    "config_from_data",
     "config_from_json",
     "default_drive",
     "load_config",
@@ -42,16 +55,22 @@ class MotorParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    Rs: float = Field(0.28, gt=0, description="stator resistance [ohm]")
-    Ls: float = Field(0.003465, gt=0, description="stator inductance [H]")
-    Ld: float | None = Field(None, gt=0, description="d-axis inductance [H] (salient plant), default Ls")
-    Lq: float | None = Field(None, gt=0, description="q-axis inductance [H] (salient plant), default Ls")
-    Psi_pm: float = Field(0.1989, gt=0, description="permanent-magnet flux [Wb]")
-    kp: float = Field(1.5, gt=0, description="Park constant")
-    p: float = Field(4.0, gt=0, description="number of pole pairs")
-    J: float = Field(0.04, gt=0, description="moment of inertia [kg m^2]")
-    B: float = Field(0.0, ge=0, description="viscous friction [N m s]")
-    dt: float = Field(125e-6, gt=0, description="sampling period [s]")
+    Rs: float = Field(0.28, description="stator resistance [ohm]")
+    Ls: float = Field(0.003465, description="stator inductance [H]")
+    Ld: float | None = Field(None, description="d-axis inductance [H] (salient plant), default Ls")
+    Lq: float | None = Field(None, description="q-axis inductance [H] (salient plant), default Ls")
+    Psi_pm: float = Field(0.1989, description="permanent-magnet flux [Wb]")
+    kp: float = Field(1.5, description="Park constant")
+    p: float = Field(4.0, description="number of pole pairs (a whole number, kept as a float for the kernels)")
+    J: float = Field(0.04, description="moment of inertia [kg m^2]")
+    B: float = Field(0.0, description="viscous friction [N m s]")
+    dt: float = Field(125e-6, description="sampling period [s]")
+
+    @field_validator("*")
+    @classmethod
+    def _in_range(cls, v: float | None, info: ValidationInfo) -> float | None:
+        """Every parameter within its physical range (:mod:`pmsm.bounds`); ``None`` (Ld, Lq) means Ls."""
+        return v if v is None else check_bound(f"motor.{info.field_name}", v)
 
     @property
     def L_d(self) -> float:
@@ -124,12 +143,16 @@ class NoiseModel(BaseModel):
     @field_validator("Q", mode="before")
     @classmethod
     def _check_Q(cls, v: object) -> list[list[float]]:
-        return check_covariance(v, 4, "Q", definite=False).tolist()
+        Q = check_covariance(v, 4, "Q", definite=False)
+        check_diagonal(Q, [f"noise.Q.{kind}" for kind in STATE_KINDS])
+        return Q.tolist()
 
     @field_validator("R", mode="before")
     @classmethod
     def _check_R(cls, v: object) -> list[list[float]]:
-        return check_covariance(v, 2, "R", definite=True).tolist()
+        R = check_covariance(v, 2, "R", definite=True)
+        check_diagonal(R, ["noise.R", "noise.R"])
+        return R.tolist()
 
     @property
     def Q_array(self) -> np.ndarray:
@@ -146,7 +169,12 @@ class VoltageLimit(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     kind: Literal["circle", "box"] = "circle"
-    u_max: float | None = Field(None, gt=0, description="radius (circle) or half-width (box) [V]")
+    u_max: float | None = Field(None, description="radius (circle) or half-width (box) [V]")
+
+    @field_validator("u_max")
+    @classmethod
+    def _in_range(cls, v: float | None) -> float | None:
+        return v if v is None else check_bound("limit.u_max", v)
 
     @property
     def value(self) -> float:
@@ -164,6 +192,11 @@ class DriveConfig(BaseModel):
     noise: NoiseModel = Field(default_factory=NoiseModel)
     limit: VoltageLimit = Field(default_factory=VoltageLimit)
     T_L: float = Field(0.0, description="load torque [N m] applied to the plant (the estimators assume 0)")
+
+    @field_validator("T_L")
+    @classmethod
+    def _in_range(cls, v: float) -> float:
+        return check_bound("T_L", v)
 
     @model_validator(mode="after")
     def _check_stable_discretisation(self) -> DriveConfig:
@@ -230,7 +263,7 @@ def validation_message(error: ValidationError, source: str) -> str:
     first = error.errors()[0]
     loc = tuple(first["loc"])
     where = ".".join(str(x) for x in loc) or "top level"
-    kind, msg = first["type"], first["msg"]
+    kind, msg = first["type"], first["msg"].removeprefix("Value error, ")
     if kind == "json_invalid":
         return f"{source}: not valid JSON ({first.get('ctx', {}).get('error', msg)}); check the brackets and commas"
     if kind == "extra_forbidden":
@@ -282,22 +315,68 @@ def config_from_json(text: str | bytes, source: str = "configuration") -> DriveC
         raise ValueError(validation_message(e, source)) from None
 
 
-def load_config(path: str | os.PathLike[str]) -> DriveConfig:
-    """Read a drive configuration JSON file (:func:`config_from_json`); one-line ``ValueError`` on any problem."""
+def config_from_data(data: object, source: str = "configuration") -> DriveConfig:
+    """A :class:`DriveConfig` from parsed data (a TOML table: a study's inline ``config``), as strictly as
+    :func:`config_from_json` reads JSON.
+
+    Pydantic's default (lax) mode would read ``Rs = true`` as 1.0 ohm and ``Rs = "0.28"`` as a number, so a
+    study's configuration ran with values nobody meant while the same values through ``--config`` were refused.
+
+    Parameters
+    ----------
+    data : object
+        The configuration as nested dictionaries, lists, numbers and strings.
+    source : str
+        Where it came from, the head of every message (a file name, ``config``).
+
+    Returns
+    -------
+    DriveConfig
+        The validated drive; ``ValueError`` with one line naming the field otherwise.
+    """
+    try:
+        return DriveConfig.model_validate(data, strict=True)
+    except ValidationError as e:
+        raise ValueError(validation_message(e, source)) from None
+
+
+def load_config(path: str | os.PathLike[str], name: str | None = None) -> DriveConfig:
+    """Read a drive configuration file: JSON (:func:`config_from_json`), or TOML when its name ends in
+    ``.toml`` (:func:`config_from_data`); one-line ``ValueError`` on any problem.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    name : str, optional
+        How the messages show the file (default: the path); a study file gives the name as written in it.
+
+    Returns
+    -------
+    DriveConfig
+        The validated drive.
+    """
     p = Path(path)
+    shown = str(p) if name is None else name
     if p.is_dir():
-        raise ValueError(f"configuration {p} is a directory; give the JSON file itself")
+        raise ValueError(f"configuration {shown} is a directory; give the JSON file itself")
     try:
         data = p.read_bytes()
     except OSError as e:
-        raise ValueError(f"cannot read configuration {p}: {e.strerror or e}") from None
+        raise ValueError(f"cannot read configuration {shown}: {e.strerror or e}") from None
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:
-        raise ValueError(f"configuration {p} is not UTF-8 text; save it as a UTF-8 JSON file") from None
+        raise ValueError(f"configuration {shown} is not UTF-8 text; save it as a UTF-8 JSON file") from None
     if not text.strip():
-        raise ValueError(f'configuration {p} is empty; write a JSON object such as {{"motor": {{"Rs": 0.28}}}}')
-    return config_from_json(text, str(p))
+        raise ValueError(f'configuration {shown} is empty; write a JSON object such as {{"motor": {{"Rs": 0.28}}}}')
+    if p.suffix.lower() == ".toml":
+        try:
+            table = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{shown}: not valid TOML ({e})") from None
+        return config_from_data(table, shown)
+    return config_from_json(text, shown)
 
 
 def psd_factor(S: np.ndarray) -> np.ndarray:

@@ -46,8 +46,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
+from pmsm.bounds import STATE_KINDS, check_diagonal, problem
+from pmsm.bounds import check as check_bound
 from pmsm.params import DriveConfig, MotorParams, check_covariance
 
 __all__ = [
@@ -63,7 +65,6 @@ __all__ = [
     "scenario_names",
 ]
 
-OMEGA_LIMIT = 30.0  # rad/s: section 2.2 keeps requests in [-30, 30]
 PLANT_NAMES = ("euler-ab", "salient-dq", "continuous")
 _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, strict=True)
 
@@ -130,13 +131,24 @@ class Prior(BaseModel):
         _numbers(v, "x0")
         return v
 
+    @field_validator("x0")
+    @classmethod
+    def _x0_in_range(cls, v: list[float]) -> list[float]:
+        for k, (x, kind) in enumerate(zip(v, STATE_KINDS, strict=True)):
+            msg = problem(f"prior.x0.{kind}", x)
+            if msg is not None:
+                raise ValueError(f"entry {k} ({kind}): {msg}")
+        return v
+
     @field_validator("P0", mode="before")
     @classmethod
     def _check_P0(cls, v: object) -> list[list[float]]:
         if isinstance(v, list):
             for row in v:
                 _numbers(row if isinstance(row, list) else [row], "P0")
-        return check_covariance(v, 4, "P0", definite=False).tolist()
+        P0 = check_covariance(v, 4, "P0", definite=False)
+        check_diagonal(P0, [f"prior.P0.{kind}" for kind in STATE_KINDS])
+        return P0.tolist()
 
 
 def _numbers(v: object, name: str) -> None:
@@ -151,7 +163,12 @@ class Inverter(BaseModel):
 
     model_config = _STRICT
 
-    dead_time_voltage: float = Field(0.0, ge=0.0, le=50.0, description="U_dt [V]")
+    dead_time_voltage: float = Field(0.0, description="U_dt [V]")
+
+    @field_validator("dead_time_voltage")
+    @classmethod
+    def _in_range(cls, v: float) -> float:
+        return check_bound("truth.inverter.dead_time_voltage", v)
 
 
 class Sensor(BaseModel):
@@ -161,21 +178,19 @@ class Sensor(BaseModel):
 
     offset: list[float] = Field([0.0, 0.0], min_length=2, max_length=2, description="[A] on i_alpha, i_beta")
     gain: list[float] = Field([1.0, 1.0], min_length=2, max_length=2)
-    quantization: float = Field(0.0, ge=0.0, le=1.0, description="ADC step [A]")
+    quantization: float = Field(0.0, description="ADC step [A]")
 
-    @field_validator("gain")
+    @field_validator("offset", "gain", "quantization")
     @classmethod
-    def _check_gain(cls, g: list[float]) -> list[float]:
-        if min(g) <= 0.0:
-            raise ValueError(f"gains must be > 0, got {g}")
-        return g
-
-    @field_validator("offset")
-    @classmethod
-    def _check_offset(cls, o: list[float]) -> list[float]:
-        if max(abs(x) for x in o) > 10.0:
-            raise ValueError(f"offsets must lie within +-10 A, got {o}")
-        return o
+    def _in_range(cls, v: float | list[float], info: ValidationInfo) -> float | list[float]:
+        key = f"truth.sensor.{info.field_name}"
+        if isinstance(v, list):
+            for k, x in enumerate(v):
+                msg = problem(key, x)
+                if msg is not None:
+                    raise ValueError(f"entry {k} ({('i_alpha', 'i_beta')[k]}): {msg}")
+            return v
+        return check_bound(key, v)
 
     @property
     def ideal(self) -> bool:
@@ -213,7 +228,7 @@ class Truth(BaseModel):
             MotorParams(**out)
         except ValidationError as e:
             err = e.errors()[0]
-            raise ValueError(f"motor.{err['loc'][0]}: {err['msg']}") from None
+            raise ValueError(f"motor.{err['loc'][0]}: {err['msg'].removeprefix('Value error, ')}") from None
         return out
 
     @property
@@ -259,12 +274,17 @@ class Scenario(BaseModel):
             raise ValueError(f"horizon_s takes a number of seconds, got {v!r}")
         return v
 
-    @model_validator(mode="after")
-    def _check_request(self) -> Scenario:
-        for t, v in self.reference.points:
-            if not -OMEGA_LIMIT <= v <= OMEGA_LIMIT:
-                raise ValueError(f"reference: omega_bar = {v} at t = {t} s is outside [-30, 30] rad/s (section 2.2)")
-        return self
+    @field_validator("reference", "load")
+    @classmethod
+    def _in_range(cls, v: Profile, info: ValidationInfo) -> Profile:
+        """The request's speeds and the load's torques within their physical ranges (:mod:`pmsm.bounds`)."""
+        key = "reference" if info.field_name == "reference" else "T_L"
+        for k, (t, x) in enumerate(v.points):
+            msg = problem(key, x)
+            if msg is not None:
+                what = "omega_bar" if key == "reference" else "T_L"
+                raise ValueError(f"points[{k}]: {what} at t = {t:g} s: {msg}")
+        return v
 
     @property
     def x0(self) -> np.ndarray:
