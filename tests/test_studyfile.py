@@ -123,8 +123,19 @@ BAD = [
     ('[[analysis]]\nkind = "hyperstate-decisions"\nhorizon_s = 0.0001', "analysis[0].horizon_s: 0.0001 s is shorter"),
     ('[[analysis]]\nkind = "hyperstate-decisions"\nhorizon_s = 1e12', "analysis[0].horizon_s = 1e+12 needs about"),
     ('[[analysis]]\nkind = "hyperstate-decisions"\ntrajectories = 100000000', "analysis[0].trajectories: input sh"),
-    ("config = {motor = {Rs = -1.0}}", "config.motor.Rs"),
-    ("config = {motr = {}}", "unknown key 'config.motr'"),
+    ("config = {motor = {Rs = -1.0}}", "config: motor.Rs: -1 ohm is outside [0.0001, 1000] ohm"),
+    ("config = {motr = {}}", "config: motr: unknown field; did you mean 'motor'?"),
+    # read as strictly as --config: a TOML true or a quoted number is not a number (it ran with Rs = 1.0)
+    ("config = {motor = {Rs = true}}", "config: motor.Rs: Input should be a valid number, got True"),
+    ('config = {motor = {Rs = "0.28"}}', "config: motor.Rs: Input should be a valid number, got the string '0.28'"),
+    ('config = {limit = {u_max = "50"}}', "config: limit.u_max: Input should be a valid number, got the string '50'"),
+    ('config = {T_L = "1"}', "config: T_L: Input should be a valid number, got the string '1'"),
+    ('config = {noise = {Q = [1, 1, "1", 1]}}', "config: noise.Q: Q must be a 4x4 matrix or its 4 diagonal entries"),
+    ("config = {limit = {kind = 1}}", "config: limit.kind"),
+    # and within the physical ranges of pmsm.bounds
+    ("config = {motor = {J = 1e-12}}", "config: motor.J: 1e-12 kg m^2 is outside [1e-07, 10000] kg m^2"),
+    ("config = {motor = {p = 4.5}}", "config: motor.p: 4.5 is not a whole number; give one in [1, 100]"),
+    ("config = {T_L = 1e300}", "config: T_L: 1e+300 N m is outside [-100000, 100000] N m"),
     ("runs = [", "not valid TOML"),
 ]
 
@@ -178,3 +189,35 @@ def test_a_config_file_is_read_as_strictly_as_config(tmp_path):
         load_study(f)
     f.write_text(head + 'config = "bom.json"\n')
     assert load_study(f).config.limit.kind == "box"
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "needle"),
+    [
+        ("s.json", '{"motor": {"Rs": "0.28"}}', "motor.Rs: Input should be a valid number, got the string '0.28'"),
+        ("b.json", '{"motor": {"Rs": true}}', "motor.Rs: Input should be a valid number, got True"),
+        ("u.json", '{"limit": {"u_max": "50"}}', "limit.u_max: Input should be a valid number, got the string '50'"),
+        ("big.json", '{"motor": {"J": 1e-12}}', "motor.J: 1e-12 kg m^2 is outside [1e-07, 10000] kg m^2"),
+        ("t.toml", "T_L = true\n", "T_L: Input should be a valid number, got True"),
+        ("r.toml", '[motor]\nRs = "0.28"\n', "motor.Rs: Input should be a valid number, got the string '0.28'"),
+    ],
+)
+def test_a_config_file_gives_the_line_that_config_gives(tmp_path, capsys, name, text, needle):
+    """``config = "s.json"`` in a study goes through the reader of ``--config`` (pmsm.params.load_config): the
+    same refusal, naming the file as the study writes it; it ran with the string read as a number."""
+    (tmp_path / name).write_text(text)
+    f = tmp_path / "s.toml"
+    f.write_text('scenarios = ["seed-ptheta-1"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 2\n'
+                 f'config = "{name}"\n')  # fmt: skip
+    lines = []
+    for argv in (["study", "run", str(f), "--out", str(tmp_path / "out")],
+                 ["compare", "--config", str(tmp_path / name), "--runs", "2", "--estimator", "ekf"]):  # fmt: skip
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+        assert needle in err, err
+        lines.append(err)
+    assert f"{f}: config: {name!r}: {needle}" in lines[0]
+    assert lines[0].split(needle)[1] == lines[1].split(needle)[1]  # the same words after the key
+    assert not (tmp_path / "out").exists()

@@ -39,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
-from pmsm.params import DriveConfig, refuse_duplicate_keys
+from pmsm.params import DriveConfig, config_from_data, load_config
 from pmsm.plants import PLANTS
 from pmsm.scenarios import Scenario, get_scenario
 
@@ -259,33 +259,16 @@ def parse_study(text: str, path: str | Path | None = None) -> Study:
 
 
 def _config(value: str | dict | None, base: Path) -> DriveConfig:
+    """The study's drive: read by the same strict validation as ``--config`` (:mod:`pmsm.params`), inline or
+    from a file (JSON, or TOML by its name); a file's messages name it as the study file writes it."""
     if value is None:
         return DriveConfig()
-    if isinstance(value, str):
-        p = (base / value).resolve()
-        try:
-            raw = p.read_text(encoding="utf-8-sig")  # as --config: a byte-order mark is not an error
-        except OSError as e:
-            raise _FailError(f"config: cannot read {value!r} ({e.strerror})") from None
-        if p.suffix.lower() != ".toml":
-            try:
-                refuse_duplicate_keys(raw, f"config: {value!r}")
-            except ValueError as e:
-                raise _FailError(str(e)) from None
-        try:
-            value = tomllib.loads(raw) if p.suffix.lower() == ".toml" else json.loads(raw)
-        except (ValueError, tomllib.TOMLDecodeError) as e:
-            raise _FailError(
-                f"config: {value!r} is not valid {'TOML' if p.suffix == '.toml' else 'JSON'} ({e})"
-            ) from None
     try:
-        return DriveConfig.model_validate(value)
-    except ValidationError as e:
-        err = e.errors()[0]
-        key = _where(("config", *err["loc"]))
-        if err["type"] == "extra_forbidden":
-            raise _FailError(f"unknown key {key!r} in the drive configuration") from None
-        raise _FailError(f"{key}: {err['msg']}") from None
+        if isinstance(value, str):
+            return load_config(base / value, name=repr(value))
+        return config_from_data(value, "config")
+    except ValueError as e:
+        raise _FailError(str(e) if isinstance(value, dict) else f"config: {e}") from None
 
 
 def _looks_like_path(s: str) -> bool:
