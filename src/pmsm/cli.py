@@ -201,38 +201,59 @@ def parse_values(flag: str, text: str, kind: type, *, many: bool) -> list[float 
     return out
 
 
-def _estimator_options(estimators: list[str], given: list[str] | None, config: Any) -> dict[str, dict]:
-    """Per estimator, the ``--eopt NAME=VALUE`` options it takes, each validated by the estimator itself."""
-    from pmsm.estimators import ESTIMATORS
+#: The option flag of each kind of plug-in, with an example for its messages.
+_OPTION_FLAGS = {"estimator": ("--eopt", "particles=512"), "controller": ("--copt", "Pi=3")}
+
+
+def _option_values(what: str, names: list[str], given: list[str] | None) -> dict[str, float | int]:
+    """The ``--eopt`` / ``--copt NAME=VALUE`` options, each a number and an option of one of ``names`` (the
+    estimators or controllers the command runs); close names are suggested for a misspelt one."""
     from pmsm.registry import close_names
 
+    flag, example = _OPTION_FLAGS[what]
+    table = _registries()[what]
     values: dict[str, float | int] = {}
     for text in given or []:
         name, sep, value = text.partition("=")
         name, value = name.strip(), value.strip()
         if not sep or not name or not value:
-            fail(f"--eopt takes NAME=VALUE (e.g. --eopt particles=512), got {text!r}")
+            fail(f"{flag} takes NAME=VALUE (e.g. {flag} {example}), got {text!r}")
         if name in values:
-            fail(f"--eopt {name} is given twice; give each option once")
-        known = sorted({o for e in estimators for o in ESTIMATORS[e].options})
+            fail(f"{flag} {name} is given twice; give each option once")
+        known = sorted({o for n in names for o in table[n].options})
         if name not in known:
             near = close_names(name, known)
             hint = f"did you mean {' or '.join(near)}? " if near else ""
             fail(
-                f"--eopt {name}: not an option of estimator(s) {', '.join(estimators)}; {hint}"
+                f"{flag} {name}: not an option of {what}(s) {', '.join(names)}; {hint}"
                 f"their options are {', '.join(known) or 'none'}"
             )
-        values[name] = parse_values(f"--eopt {name}", value, int if _INT.match(value) else float, many=False)[0]
+        values[name] = parse_values(f"{flag} {name}", value, int if _INT.match(value) else float, many=False)[0]
+    return values
+
+
+def _per_plugin(what: str, names: list[str], values: dict[str, float | int], config: Any) -> dict[str, dict]:
+    """Per plug-in, the options of ``values`` it takes, validated by the plug-in itself (``make_params``)."""
+    table = _registries()[what]
     out = {}
-    for e in estimators:
-        opts = {k: v for k, v in values.items() if k in ESTIMATORS[e].options}
-        ESTIMATORS[e].make_params(config, **opts)  # ValueError: one line naming the option
-        out[e] = opts
+    for n in names:
+        opts = {k: v for k, v in values.items() if k in table[n].options}
+        table[n].make_params(config, **opts)  # ValueError: one line naming the option
+        out[n] = opts
     return out
 
 
-def _lq_options(controllers: list[str], given: dict[str, str | None], config: Any) -> dict[str, dict]:
-    """Per controller, the ``--v/--h/--lambda`` options it takes, each validated by the controller itself."""
+def _estimator_options(estimators: list[str], given: list[str] | None, config: Any) -> dict[str, dict]:
+    """Per estimator, the ``--eopt NAME=VALUE`` options it takes, each validated by the estimator itself."""
+    return _per_plugin("estimator", estimators, _option_values("estimator", estimators, given), config)
+
+
+def _controller_options(
+    controllers: list[str], given: dict[str, str | None], copt: list[str] | None, config: Any
+) -> dict[str, dict]:
+    """Per controller, the options it takes from ``--v/--h/--lambda`` (``given``, by keyword) and from
+    ``--copt NAME=VALUE`` (the PI gains ``Pi``, ``Ii``, ``Pu``, ``Iu``, or any controller option), each validated
+    by the controller itself; an option set both ways is refused."""
     from pmsm.controllers import CONTROLLERS
 
     values = {}
@@ -243,12 +264,12 @@ def _lq_options(controllers: list[str], given: dict[str, str | None], config: An
         if not any(key in CONTROLLERS[c].options for c in controllers):
             fail(f"{flag} is not used by controller(s) {', '.join(controllers)}; drop it")
         values[key] = parse_values(flag, text, kind, many=False)[0]
-    out = {}
-    for c in controllers:
-        opts = {k: v for k, v in values.items() if k in CONTROLLERS[c].options}
-        CONTROLLERS[c].make_params(config, **opts)  # ValueError: one line naming the option
-        out[c] = opts
-    return out
+    for key, value in _option_values("controller", controllers, copt).items():
+        if key in values:
+            flag = next(f for f, k, _, _ in LQ_OPTIONS if k == key)
+            fail(f"--copt {key} and {flag} both set {key}; give it once")
+        values[key] = value
+    return _per_plugin("controller", controllers, values, config)
 
 
 def _config(path: Path | None) -> Any:
@@ -308,6 +329,10 @@ LamOpt = Annotated[str | None, typer.Option("--lambda", help="dual-term weight (
 EoptOpt = Annotated[
     list[str] | None,
     typer.Option("--eopt", help="an estimator option NAME=VALUE, e.g. particles=512 (repeat for several)"),
+]
+CoptOpt = Annotated[
+    list[str] | None,
+    typer.Option("--copt", help="a controller option NAME=VALUE, e.g. the PI gain Pi=3 (repeat for several)"),
 ]
 ConfigOpt = Annotated[Path | None, typer.Option("--config", help="drive configuration JSON (motor, noise, limit)")]
 WideOpt = Annotated[bool, typer.Option("--wide", help="show every column, however wide the table")]
@@ -380,6 +405,7 @@ def compare_cmd(
     v: VOpt = None,
     h: HOpt = None,
     lam: LamOpt = None,
+    copt: CoptOpt = None,
     eopt: EoptOpt = None,
     threads: Annotated[int | None, typer.Option(help="worker threads (default: all cores)")] = None,
     config: ConfigOpt = None,
@@ -406,7 +432,7 @@ def compare_cmd(
     if not (math.isfinite(q) and q >= 0):
         fail(f"--q must be a finite number >= 0, got {q:g}")
     _memory(study_memory(runs), f"--runs {runs}", "lower --runs (a later call can continue with other run indices)")
-    options = _lq_options(ctrls, {"v": v, "h": h, "lam": lam}, cfg)
+    options = _controller_options(ctrls, {"v": v, "h": h, "lam": lam}, copt, cfg)
     eoptions = _estimator_options(ests, eopt, cfg)
     if out is not None:
         from pmsm.paths import check_output_dir
@@ -452,6 +478,7 @@ def simulate_cmd(
     v: VOpt = None,
     h: HOpt = None,
     lam: LamOpt = None,
+    copt: CoptOpt = None,
     eopt: EoptOpt = None,
     config: ConfigOpt = None,
     out: Annotated[Path, typer.Option(help="trajectory file (.csv, .parquet or .mat)")] = Path("run.csv"),
@@ -477,7 +504,7 @@ def simulate_cmd(
         _out_file(plot, flag="--plot", suffixes=(".png", ".pdf", ".svg"), inputs=(*inputs, out))
     copies = 1 + (out.suffix.lower() != ".csv") + (4 if plot is not None else 0)  # writers' and the figure's copies
     _memory(trajectory_memory(n, copies), f"a horizon of {n} samples", "choose a shorter --horizon")
-    options = _lq_options([controller], {"v": v, "h": h, "lam": lam}, cfg)[controller]
+    options = _controller_options([controller], {"v": v, "h": h, "lam": lam}, copt, cfg)[controller]
     eoptions = _estimator_options([estimator], eopt, cfg)[estimator]
     from pmsm.io import write_table
     from pmsm.simulation import simulate
