@@ -731,9 +731,11 @@ def bench_cmd(
 
 def _register_others() -> None:
     from pmsm.cli_bound import bound_cmd
+    from pmsm.cli_drive import drive_cmd
     from pmsm.cli_study import register
 
     command("bound")(bound_cmd)
+    command("drive")(drive_cmd)
     register(app)
 
 

@@ -40,6 +40,7 @@ __all__ = [
     "config_from_json",
     "default_drive",
     "load_config",
+    "mechanical_rpm",
     "psd_factor",
     "validation_message",
 ]
@@ -383,6 +384,27 @@ def psd_factor(S: np.ndarray) -> np.ndarray:
     """A factor F with F F' = S for a symmetric PSD S (eigen-decomposition, so singular S works)."""
     w, V = np.linalg.eigh(np.asarray(S, dtype=float))
     return np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
+
+
+def mechanical_rpm(omega: float, pole_pairs: float) -> float:
+    """The mechanical speed in revolutions per minute that an electrical speed means.
+
+    The project's speeds are electrical (omega, the rate of the electrical angle theta); a person reads a
+    motor's speed as its shaft's, in rpm: ``omega / p`` rad/s, times ``60 / (2 pi)``.
+
+    Parameters
+    ----------
+    omega : float
+        Electrical speed [rad/s].
+    pole_pairs : float
+        Number of pole pairs ``p``.
+
+    Returns
+    -------
+    float
+        The shaft's speed [rpm].
+    """
+    return omega / pole_pairs * 60.0 / (2.0 * np.pi)
 
 
 def default_drive() -> DriveConfig:
