@@ -82,6 +82,10 @@ def _outside(key: str) -> tuple[type[Exception], object]:
         section, _, field = name.partition(".")
         value = [1.0, x] if field in ("gain", "offset") else x
         return lambda: _parse(SCENARIO + f"[truth.{section}]\n{field} = {value!r}\n", "s")
+    if part == "estimator":
+        from pmsm.estimators.ekf_load import make_params
+
+        return lambda: make_params(DriveConfig(), **{name: x})
     raise AssertionError(f"no test input for {key}")
 
 

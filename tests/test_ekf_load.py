@@ -294,9 +294,10 @@ def test_merge_of_five_state_components_preserves_the_pair_moments():
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"q_load": -1e-6}, r"q_load .* must be >= 0, got -1e-06"),
+        ({"q_load": -1e-6}, r"q_load: -1e-06 \(N m\)\^2 is outside \[0, 1e\+10\] \(N m\)\^2"),
+        ({"q_load": 1e300}, r"q_load: 1e\+300 \(N m\)\^2 is outside \[0, 1e\+10\]"),
         ({"q_load": float("nan")}, "q_load must be a finite number"),
-        ({"P0_load": 0.0}, r"P0_load .* must be > 0, got 0.0"),
+        ({"P0_load": 0.0}, r"P0_load: 0 \(N m\)\^2 is outside \(0, 1e\+10\] \(N m\)\^2"),
         ({"P0_load": "big"}, "P0_load must be a finite number, got 'big'"),
         ({"q_lod": 1e-6}, "has no option 'q_lod'; its options are q_load, P0_load"),
     ],

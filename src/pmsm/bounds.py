@@ -92,6 +92,12 @@ BOUNDS: dict[str, Bound] = {
     "truth.sensor.offset": Bound(-10.0, 10.0, "A", "current-sensor offsets"),
     "truth.sensor.gain": Bound(0.1, 10.0, "", "current-sensor gains, 1 for an exact sensor"),
     "truth.sensor.quantization": Bound(0.0, 1.0, "A", "the ADC step, 0 for none"),
+    "estimator.q_load": Bound(
+        0.0, 1e10, "(N m)^2", "the load-aware filters' random-walk variance of T_L per sample (--eopt q_load)"
+    ),
+    "estimator.P0_load": Bound(
+        0.0, 1e10, "(N m)^2", "their prior variance of T_L (--eopt P0_load); the load stays within ±1e5", low_open=True
+    ),
 }
 
 #: The kind of each state of ``x = [i_alpha, i_beta, omega, theta]``, for the keys of a vector or covariance.

@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pmsm.bounds import problem
 from pmsm.estimators.ekf import (
     apply_A,
     block_update,
@@ -72,10 +73,10 @@ def check_load_options(q_load: float, P0_load: float) -> tuple[float, float]:
     for name, v in (("q_load", q_load), ("P0_load", P0_load)):
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise ValueError(f"{name} must be a finite number, got {v!r}")
-    if not q_load >= 0.0:
-        raise ValueError(f"q_load (the load's random-walk variance per step, (N m)^2) must be >= 0, got {q_load}")
-    if not P0_load > 0.0:
-        raise ValueError(f"P0_load (the load's prior variance, (N m)^2) must be > 0, got {P0_load}")
+    for name, v in (("q_load", q_load), ("P0_load", P0_load)):
+        msg = problem(f"estimator.{name}", v)  # the physical range (pmsm.bounds): 1e300 would diverge every run
+        if msg is not None:
+            raise ValueError(f"{name}: {msg}")
     return float(q_load), float(P0_load)
 
 
