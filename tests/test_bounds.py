@@ -3,6 +3,7 @@ scenario files and the command line; a value no drive has is one line naming the
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -167,3 +168,14 @@ def test_scenario_truth_values_are_strict(tmp_path, line, needle):
     with pytest.raises(ValueError) as e:
         _parse(text, "s.toml")
     assert needle in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_a_drive_inside_the_ranges_that_diverges_is_still_counted_as_diverged(tmp_path, capsys):
+    """The ranges refuse what no drive has, nothing more: the lightest rotor the table allows makes the PI loop
+    blow up, and the runs are counted in ``diverged`` (exit 0), as before."""
+    cfg = tmp_path / "drive.json"
+    cfg.write_text(f'{{"motor": {{"J": {BOUNDS["motor.J"].low!r}}}}}')
+    main(["compare", "--config", str(cfg), "--scenario", "seed-ptheta-1", "--estimator", "ekf", "--runs", "3",
+          "--horizon", "0.05", "--json"])  # fmt: skip
+    (rec,) = json.loads(capsys.readouterr().out)
+    assert rec["runs"] == 3 and rec["diverged"] == 3 and rec["loss_mean"] is None
