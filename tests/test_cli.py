@@ -371,3 +371,31 @@ def test_compare_names_its_options_not_study_file_keys(capsys, tmp_path):
     f.write_text((resources.files("pmsm") / "scenario_library" / "seed-ptheta-1.toml").read_text())
     code, _, err = run(capsys, "compare", "--scenario", f"seed-ptheta-1,{f}", "--runs", "2", "--horizon", "0.01")
     assert (code, err) == (2, "error: --scenario: scenario 'seed-ptheta-1' appears twice\n")
+
+
+def test_a_full_disk_is_one_line_naming_the_file_and_the_mend(capsys, tmp_path, monkeypatch):
+    """`No space left on device` alone names no file; the line names the output and what to do, and the earlier
+    file of that name is kept whole."""
+    import errno
+
+    import pmsm.io as pio
+
+    n = 50
+    rng = np.random.default_rng(0)
+    rec = tmp_path / "rec.csv"
+    write_table(rec, {"t": np.arange(n) * 125e-6, **{c: rng.standard_normal(n) * 0.01 for c in
+                                                     ("i_alpha", "i_beta", "u_alpha", "u_beta")}})  # fmt: skip
+    out = tmp_path / "est.csv"
+    out.write_text("an earlier result\n")
+
+    def full(path, cols):
+        path.write_text("t,i_al")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pio, "_write_csv", full)
+    code, stdout, err = run(capsys, "estimate", str(rec), "--out", str(out))
+    assert code == 2 and stdout == ""
+    mend = "free space on that disk (or raise the quota), or write to another place"
+    assert err == f"error: cannot write {out} (No space left on device); {mend}\n"
+    assert out.read_text() == "an earlier result\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "rec.csv"]

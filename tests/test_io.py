@@ -680,3 +680,98 @@ def test_read_memory_estimates_the_row_count(tmp_path: Path) -> None:
     assert 0.8 * 2000 * per_row < read_memory(tmp_path / "r.csv") < 1.2 * 2000 * per_row
     assert read_memory(tmp_path / "r.parquet") == 2000 * 5 * 8 * 3
     assert read_memory(tmp_path / "missing.csv") == 0 and read_memory(tmp_path) == 0
+
+
+# ------------------------------------------------------------------------------------------------------- atomic writes
+
+
+def test_a_full_disk_names_the_file_and_the_mend_and_keeps_the_old_file(tmp_path: Path, monkeypatch) -> None:
+    """A write the system refuses (ENOSPC) is one line naming the file being written, not its temporary, and what
+    to do; pyarrow's own text ("Error writing bytes to file. Detail: [errno 28] ...") names neither."""
+    import errno
+
+    import pmsm.io as pio
+
+    for ext in (".csv", ".parquet"):
+        p = tmp_path / f"x{ext}"
+        write_table(p, _cols(5))
+        before = p.read_bytes()
+
+        def full(*args, **kwargs):
+            raise OSError(errno.ENOSPC, "Error writing bytes to file. Detail: [errno 28] No space left on device")
+
+        with monkeypatch.context() as m:
+            m.setattr(pio, "_write_csv", full)
+            m.setattr(pio.pq, "write_table", full)
+            with pytest.raises(pio.WriteError) as e:
+                write_table(p, _cols(9))
+        msg = str(e.value)
+        assert msg.startswith(f"cannot write {p} (No space left on device); free space"), msg
+        assert ".tmp" not in msg
+        assert p.read_bytes() == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["x.csv", "x.parquet"]
+
+
+def test_a_write_error_of_pyarrow_without_errno_attribute_is_recognised(tmp_path: Path, monkeypatch) -> None:
+    import pmsm.io as pio
+
+    def full(*args, **kwargs):
+        raise pa.ArrowIOError("Error writing bytes to file. Detail: [errno 28] No space left on device")
+
+    monkeypatch.setattr(pio.pq, "write_table", full)
+    with pytest.raises(pio.WriteError, match=r"x.parquet \(No space left on device\); free space"):
+        write_table(tmp_path / "x.parquet", _cols(3))
+
+
+def _temp_of(pid: int, name: str = "run.csv") -> str:
+    from pmsm.io import _host_tag
+
+    return f".{name}.{_host_tag()}-{pid}.0123456789ab.tmp"
+
+
+def test_a_killed_writers_temporary_is_removed_by_the_next_write_into_its_folder(tmp_path: Path) -> None:
+    """kill -9 in the middle of a write leaves the hidden temporary (it can be hundreds of MB); the next atomic
+    write into that folder, of any file, removes it, and keeps a running writer's and anything not ours."""
+    code = textwrap.dedent(
+        f"""
+        import sys, time
+        from pathlib import Path
+        from pmsm.io import atomic_path
+        with atomic_path(Path({str(tmp_path / "run.csv")!r})) as tmp:
+            tmp.write_bytes(b"x" * 100000)
+            print(tmp.name, flush=True)
+            time.sleep(120)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        left = tmp_path / proc.stdout.readline().strip()  # type: ignore[union-attr]
+        assert left.is_file() and left.name.startswith(".run.csv.")
+    finally:
+        proc.kill()  # SIGKILL: no cleanup runs
+        proc.wait(timeout=30)
+        proc.stdout.close()  # type: ignore[union-attr]
+    assert left.is_file()  # what the tester found: nothing removes it ...
+    running = tmp_path / _temp_of(os.getppid(), "other.parquet")  # a writer that is still alive
+    running.write_bytes(b"in progress")
+    foreign = tmp_path / ".notes.txt.abc.tmp"  # not our pattern
+    foreign.write_bytes(b"someone else's")
+    write_table(tmp_path / "unrelated.csv", _cols(3))  # ... until a write into its folder
+    assert not left.exists()
+    assert running.exists() and foreign.exists()
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted([running.name, foreign.name, "unrelated.csv"])
+
+
+def test_only_this_hosts_temporaries_are_judged_by_their_pid(tmp_path: Path) -> None:
+    from pmsm.io import remove_stale_temporaries
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait(timeout=30)
+    mine = tmp_path / _temp_of(dead.pid)
+    other_host = tmp_path / f".run.csv.ffffffff-{dead.pid}.0123456789ab.tmp"
+    if other_host.name == mine.name:  # pragma: no cover - this host's tag is ffffffff
+        other_host = tmp_path / f".run.csv.00000000-{dead.pid}.0123456789ab.tmp"
+    mine.write_bytes(b"a")
+    other_host.write_bytes(b"b")
+    assert remove_stale_temporaries(tmp_path) == [mine]
+    assert other_host.exists()

@@ -832,8 +832,14 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: out of memory; {fix}", file=sys.stderr)
         sys.exit(EXIT_USER)
     except OSError as e:  # the file system refused a write the checks could not foresee (disk full, ...)
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"error: {where}{e.strerror or _one_line(e)}", file=sys.stderr)
+        from pmsm.io import WriteError
+        from pmsm.paths import write_mend
+
+        if isinstance(e, WriteError):  # names the file being written and the mend already
+            print(f"error: {e}", file=sys.stderr)
+        else:
+            where = f"{e.filename}: " if e.filename else ""
+            print(f"error: {where}{e.strerror or _one_line(e)}; {write_mend(e.errno)}", file=sys.stderr)
         sys.exit(EXIT_USER)
     except Exception as e:
         if SESSION.interrupted or type(e).__name__ == "Abort":  # the error is the interruption's echo

@@ -33,13 +33,16 @@ __all__ = [
     "ParquetSink",
     "Recorded",
     "RecordedDataError",
+    "WriteError",
     "atomic_path",
     "check_time_step",
     "read_memory",
     "read_recorded",
     "recover_parts",
+    "remove_stale_temporaries",
     "resample",
     "resampled_rows",
+    "write_error",
     "write_table",
 ]
 
@@ -585,13 +588,105 @@ def read_memory(path: str | os.PathLike[str]) -> int:
 # writing
 
 
+#: A temporary of :func:`_atomic`: ``.<name>.<host tag>-<pid>.<12 hex>.tmp`` beside the file it will become.
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<host>[0-9a-f]{8})-(?P<pid>\d+)\.[0-9a-f]{12}\.tmp$")
+
+
+def _host_tag() -> str:
+    """8 hex digits of this machine's name: a process id is only meaningful on the machine that issued it (a folder
+    may be shared over the network), so only temporaries of this host are judged by their pid."""
+    import hashlib
+    import socket
+
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # it exists (another user's), or cannot be asked: keep its file
+    return True
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries that :func:`atomic_path` left in ``folder`` when its writer was killed
+    (``kill -9``, a power cut), and return them.
+
+    Only files of :func:`atomic_path`'s own name pattern, written on this host by a process that no longer exists,
+    are removed: a temporary whose writer still runs (another command writing into the same folder) is its
+    writer's to finish, and anything else in the folder (a user's file, another program's temporary) is not ours.
+    Called by every atomic write, so the next command that writes into a folder clears what a killed one left
+    there; a file of a killed writer can be hundreds of MB and is hidden (its name starts with a dot).
+    """
+    removed: list[Path] = []
+    host = _host_tag()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        m = _TEMP.match(entry.name)
+        if m is None or m.group("host") != host or int(m.group("pid")) == os.getpid() or _alive(int(m.group("pid"))):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(entry.path)
+            removed.append(Path(entry.path))
+    return removed
+
+
+class WriteError(OSError):
+    """A file that could not be written: one line naming the file, what the system said and the mend
+    (``errno`` is the system's; ``str()`` is the line alone, without ``[Errno N]``)."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
+def write_error(path: str | os.PathLike[str], exc: BaseException) -> WriteError:
+    """``exc`` (an ``OSError`` or pyarrow's error from writing ``path``) as a :class:`WriteError` whose one line
+    names ``path`` (not its temporary), the reason and what to do; errors of a full disk or a read-only folder
+    otherwise name no file at all (``No space left on device``) or pyarrow's internals."""
+    from pmsm.paths import write_mend
+
+    err = getattr(exc, "errno", None)
+    if not isinstance(err, int):  # pyarrow's text: "... Detail: [errno 28] No space left on device"
+        found = re.search(r"errno (\d+)", str(exc))
+        err = int(found.group(1)) if found else None
+    reason = os.strerror(err) if err else (_one_line(str(exc)) or type(exc).__name__)
+    if len(reason) > 160:
+        reason = reason[:157] + "..."
+    return WriteError(err or 0, f"cannot write {path} ({reason}); {write_mend(err)}")
+
+
+def _write_failure(e: BaseException) -> bool:
+    """Whether ``e`` is the system refusing a write (an errno), not a bug or a damaged input read on the way."""
+    if isinstance(e, WriteError):
+        return False
+    if isinstance(e, OSError) and e.errno is not None:
+        return True
+    return isinstance(e, OSError | pa.ArrowException) and "errno" in str(e)  # pyarrow's: "... [errno 28] ..."
+
+
 @contextlib.contextmanager
 def _atomic(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path``, on any failure it is removed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for a plain open
-    os.close(fd)
+    """Yield a temporary path beside ``path``; on success it replaces ``path``, on any failure it is removed.
+
+    The temporary's name carries this host and process (:data:`_TEMP`), so that a later write into the folder can
+    tell a killed writer's leftover from a running writer's file (:func:`remove_stale_temporaries`, called here).
+    An ``OSError`` (or pyarrow's error) of the write becomes a :class:`WriteError` naming ``path``.
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(path.parent)
+        tmp = path.with_name(f".{path.name}.{_host_tag()}-{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for a plain open
+        os.close(fd)
+    except OSError as e:
+        raise write_error(path, e) from None
     try:
         yield tmp
         fd = os.open(tmp, os.O_RDONLY)
@@ -600,9 +695,11 @@ def _atomic(path: Path) -> Iterator[Path]:
         finally:
             os.close(fd)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if _write_failure(e):
+            raise write_error(path, e) from None
         raise
     with contextlib.suppress(OSError, AttributeError):  # make the rename durable where the OS allows
         dfd = os.open(path.parent, os.O_RDONLY)

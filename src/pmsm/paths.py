@@ -15,7 +15,7 @@ import uuid
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["check_output_dir", "check_output_file", "same_file"]
+__all__ = ["check_output_dir", "check_output_file", "same_file", "write_mend"]
 
 
 def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
@@ -25,6 +25,23 @@ def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
         if pa.exists() and pb.exists():
             return os.path.samefile(pa, pb)
     return pa.resolve() == pb.resolve()
+
+
+def write_mend(err: int | None) -> str:
+    """What to do about a write that the system refused with ``errno`` ``err`` (None: unknown), in a few words.
+
+    A full disk and a read-only folder are found only when the bytes are written (the checks before the work
+    cannot see how much room the result will need); the message must then say what to change, not only what
+    the system said."""
+    import errno
+
+    if err in (errno.ENOSPC, getattr(errno, "EDQUOT", -1), errno.EFBIG):
+        return "free space on that disk (or raise the quota), or write to another place"
+    if err in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return "write to a folder you may write in"
+    if err in (errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR, errno.EISDIR):
+        return "choose another file name"
+    return "check the disk and the folder, or write to another place"
 
 
 def _probe(folder: Path, flag: str, shown: str) -> None:

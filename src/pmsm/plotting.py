@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import IO
 
 import matplotlib
 
@@ -14,7 +16,7 @@ import numpy as np
 
 from pmsm.simulation import StudyResult, Trajectory
 
-__all__ = ["plot_belief_comparison", "plot_loss_distributions", "plot_trajectory"]
+__all__ = ["plot_belief_comparison", "plot_loss_distributions", "plot_trajectory", "save_figure"]
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -30,11 +32,30 @@ def _angle_error(ax, d: dict, color: str, label: str, alpha: float) -> None:
     ax.set_ylabel("theta_hat - theta [rad]")
 
 
+def save_figure(fig, path: str | os.PathLike[str] | IO[bytes], *, dpi: int = 110) -> None:
+    """Save ``fig`` to ``path`` atomically (:func:`pmsm.io.atomic_path`) and close it.
+
+    ``savefig`` writes the final name in place: an error part-way (a full disk) or a kill leaves a truncated
+    image where a good one was. Here the image is written to a temporary beside it, in the format of the
+    final name's extension, and renamed over it only when complete. A file object (an in-memory buffer) is
+    written directly, as PNG."""
+    from pmsm.io import atomic_path
+
+    try:
+        if isinstance(path, str | os.PathLike):
+            p = Path(path)
+            with atomic_path(p) as tmp:
+                fig.savefig(tmp, dpi=dpi, format=p.suffix.lstrip(".").lower() or None)
+        else:
+            fig.savefig(path, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
+
+
 def _finish(fig, path: str | Path, title: str) -> None:
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "") -> None:
@@ -84,8 +105,7 @@ def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) ->
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("fraction of runs with loss >= x")
     axes[0][-1].legend(fontsize=7)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_belief_comparison(

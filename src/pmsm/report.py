@@ -50,7 +50,10 @@ def replace_block(path: str | Path, name: str, body: str) -> None:
     pattern = re.compile(rf"(<!-- {re.escape(name)}:begin -->).*?(<!-- {re.escape(name)}:end -->)", re.S)
     if not pattern.search(text):
         raise ValueError(f"{p} has no block {name!r}; add <!-- {name}:begin --> and <!-- {name}:end --> lines")
-    p.write_text(pattern.sub(lambda m: m.group(1) + "\n" + body + "\n" + m.group(2), text))
+    from pmsm.io import atomic_path
+
+    with atomic_path(p) as tmp:  # a README half written is worse than one not updated
+        tmp.write_text(pattern.sub(lambda m: m.group(1) + "\n" + body + "\n" + m.group(2), text))
 
 
 def paired_table(tests: list[dict]) -> str:
