@@ -94,33 +94,98 @@ def _report_error(argv: list[str], capsys) -> str:
     return err
 
 
+def _scenario_study(root, capsys):
+    """A study of one scenario file of its own, run into ``root/store``; returns (scenario, study file, store)."""
+    root.mkdir(parents=True, exist_ok=True)
+    sc = root / "mine.toml"
+    sc.write_text('name = "mine"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n')
+    study = root / "s.toml"
+    study.write_text('name = "r"\nscenarios = ["mine.toml"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 4\n'
+                     "horizon_s = 0.02\n")  # fmt: skip
+    store = root / "store"
+    main(["study", "run", str(study), "--out", str(store)])
+    capsys.readouterr()
+    return sc, study, store
+
+
+def _worst_replay(html_text: str) -> str:
+    return re.findall(r"data:image/png;base64,([^\"]+)", html_text)[-1]  # the one cell's replay
+
+
+def test_a_moved_store_replays_the_scenario_that_ran_wherever_the_file_went(tmp_path, capsys):
+    """The manifest keeps the scenario file's text: a store moved (the old file gone) or copied (the old file
+    still there, but edited since) replays the scenario that ran, never the edited file, and says nothing."""
+    import shutil
+
+    _, _, store = _scenario_study(tmp_path / "a", capsys)
+    main(["report", str(store), "--out", str(tmp_path / "a.html")])
+    before = _worst_replay((tmp_path / "a.html").read_text())
+
+    moved = tmp_path / "b"
+    shutil.move(tmp_path / "a", moved)  # the old file is gone
+    main(["report", str(moved / "store"), "--out", str(tmp_path / "b.html")])
+    assert capsys.readouterr().err == ""
+    assert _worst_replay((tmp_path / "b.html").read_text()) == before
+
+    copy = tmp_path / "c"
+    shutil.copytree(moved / "store", copy)
+    old = tmp_path / "a" / "mine.toml"
+    old.parent.mkdir()
+    old.write_text('name = "mine"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 3.0]\n')
+    main(["report", str(copy), "--out", str(tmp_path / "c.html")])  # the old path holds an edited file
+    assert _worst_replay((tmp_path / "c.html").read_text()) == before
+
+
+def test_a_store_without_the_scenarios_text_refuses_a_changed_or_missing_file(tmp_path, capsys):
+    """A store written before the text was kept has only the path: what lies there must be what ran (its sha256),
+    else one line with the mend; resuming the study keeps the text, after which the report replays again."""
+    import json
+
+    sc, study, store = _scenario_study(tmp_path, capsys)
+    manifest = store / "manifest.json"
+    m = json.loads(manifest.read_text())
+    del m["study"]["scenarios"]["mine"]["text"]  # as an earlier pmsm wrote it (the hash does not count the text)
+    manifest.write_text(json.dumps(m))
+    out = str(tmp_path / "r.html")
+    report = ["report", str(store), "--out", out]
+    text = sc.read_text()
+    sc.write_text(text.replace("0.01]", "3.0]"))
+    err = _report_error(report, capsys)
+    assert f"scenario file {sc} changed since the study ran, and this store keeps no copy of it; restore it" in err
+    assert "`pmsm study run`" in err and "--no-replay" in err
+    sc.unlink()
+    assert f"scenario file {sc} (that the study ran, for 'mine') is unreadable" in _report_error(report, capsys)
+    main(["report", str(store), "--out", out, "--no-replay"])
+    sc.write_text(text)
+    main(["study", "run", str(study), "--out", str(store)])  # resumed: nothing to run, the text is kept
+    sc.unlink()
+    capsys.readouterr()
+    main(["report", str(store), "--out", out])
+    assert capsys.readouterr().err == ""
+
+
 def test_a_replay_that_would_not_be_the_stored_run_is_refused(tmp_path, capsys):
-    """The replayed worst run must be the stored one: a scenario file edited (or deleted) since the study ran,
-    or stored rows that the replay does not reproduce, are refused in one line; ``--no-replay`` still reports."""
+    """The replayed worst run must be the stored one: the store's copy of a scenario edited, or stored rows that
+    the replay does not reproduce, are refused in one line; ``--no-replay`` still reports."""
+    import json
+
     import numpy as np
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    sc = tmp_path / "mine.toml"
-    sc.write_text('name = "mine"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n')
-    study = tmp_path / "s.toml"
-    study.write_text(f'name = "r"\nscenarios = ["{sc}"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 4\n'
-                     "horizon_s = 0.02\n")  # fmt: skip
-    store = tmp_path / "store"
-    main(["study", "run", str(study), "--out", str(store)])
+    _, _, store = _scenario_study(tmp_path, capsys)
     out = str(tmp_path / "r.html")
-    main(["report", str(store), "--out", out])  # the file as it was: the replay is the stored run
-    capsys.readouterr()
-
-    text = sc.read_text()
-    sc.write_text(text.replace("0.01]", "3.0]"))
     report = ["report", str(store), "--out", out]
-    assert "changed since the study ran; restore it or pass --no-replay" in _report_error(report, capsys)
-    sc.unlink()
-    assert "is unreadable" in _report_error(report, capsys)
+    manifest = store / "manifest.json"
+    good = manifest.read_text()
+    m = json.loads(good)
+    m["study"]["scenarios"]["mine"]["text"] = m["study"]["scenarios"]["mine"]["text"].replace("0.01]", "3.0]")
+    manifest.write_text(json.dumps(m))
+    err = _report_error(report, capsys)
+    assert "its copy of scenario file mine.toml does not match the sha256 the study ran with" in err
     main(["report", str(store), "--out", out, "--no-replay"])
 
-    sc.write_text(text)
+    manifest.write_text(good)
     cell = store / "mine__pi__ekf.parquet"
     t = pq.read_table(cell)
     loss = t.column("loss").to_numpy().copy()

@@ -77,10 +77,46 @@ def _rate(rows: dict, name: str) -> tuple[int, int] | None:
     return int(np.sum(rows[name][ok] != 0)), int(ok.sum())
 
 
+def _scenario_that_ran(src: dict, name: str, root: Path):
+    """The scenario a study ran, as its manifest's ``study.scenarios[name]`` (``src``) records it.
+
+    A scenario file's text is kept in the store (checked against its ``sha256``, which the study's hash counts),
+    so a moved or copied store replays what ran wherever the file now lies, and an edit of the file since does
+    not change the replay. A store written before the text was kept has only the file's absolute path: the file
+    there must still have the content that ran (its ``sha256``), or the replay is refused, with the mend."""
+    from pmsm.scenarios import get_scenario, parse_scenario
+
+    path, text = src.get("path"), src.get("text")
+    if path is None:  # a library scenario, by name (its replayed loss is checked against the stored one)
+        return get_scenario(src["given"])
+    mend = (
+        "restore it, or resume the study with `pmsm study run` (which keeps a copy in the store), or pass --no-replay"
+    )
+    if text is not None:
+        if hashlib.sha256(text.encode("utf-8")).hexdigest() != src["sha256"]:
+            raise ValueError(
+                f"cannot replay the worst runs: {root}/manifest.json: its copy of scenario file {src['given']} does "
+                "not match the sha256 the study ran with (was it edited?); rerun the study or pass --no-replay"
+            )
+        return parse_scenario(text, f"{root}/manifest.json's copy of scenario file {src['given']}")
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise ValueError(
+            f"cannot replay the worst runs: scenario file {path} (that the study ran, for {name!r}) is unreadable "
+            f"({e.strerror}), and this store keeps no copy of it; {mend}"
+        ) from None
+    if hashlib.sha256(data).hexdigest() != src["sha256"]:
+        raise ValueError(
+            f"cannot replay the worst runs: scenario file {path} changed since the study ran, and this store keeps "
+            f"no copy of it; {mend}"
+        )
+    return get_scenario(path)
+
+
 def _replay(store, cell: dict, rows: dict):
     """Simulate the cell's worst non-diverged run (largest loss) again, with its trajectory."""
     from pmsm.params import DriveConfig
-    from pmsm.scenarios import get_scenario
     from pmsm.simulation import simulate
 
     ok = np.flatnonzero(rows["diverged"] == 0)
@@ -89,19 +125,7 @@ def _replay(store, cell: dict, rows: dict):
     k = ok[np.argmax(rows["loss"][ok])]
     run = int(rows["run"][k])
     st = store.study
-    src = st["scenarios"][cell["scenario"]]
-    path = src.get("path")
-    if path is not None:  # a scenario file: replay only the file the study ran
-        mend = "restore it or pass --no-replay"
-        try:
-            data = Path(path).read_bytes()
-        except OSError as e:
-            raise ValueError(
-                f"cannot replay the worst runs: scenario file {path} is unreadable ({e.strerror}); {mend}"
-            ) from None
-        if src.get("sha256") and hashlib.sha256(data).hexdigest() != src["sha256"]:
-            raise ValueError(f"cannot replay the worst runs: scenario file {path} changed since the study ran; {mend}")
-    sc = get_scenario(path or src["given"])
+    sc = _scenario_that_ran(st["scenarios"][cell["scenario"]], cell["scenario"], store.root)
     extra = {} if cell["plant"] is None else {"plant": cell["plant"]}
     tr = simulate(
         sc,

@@ -60,6 +60,7 @@ __all__ = [
     "Truth",
     "get_scenario",
     "load_scenario",
+    "parse_scenario",
     "scenario_names",
 ]
 
@@ -323,10 +324,11 @@ def load_scenario(path: str | Path) -> Scenario:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise ScenarioError(f"cannot read scenario file {p}: {e.strerror or e}") from None
-    return _parse(text, str(p))
+    return parse_scenario(text, str(p))
 
 
-def _parse(text: str, where: str) -> Scenario:
+def parse_scenario(text: str, where: str = "scenario") -> Scenario:
+    """The scenario in TOML ``text`` (``where`` names it in errors: a file, or a study store's copy of one)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -343,7 +345,7 @@ def _library() -> dict[str, Scenario]:
     found: dict[str, Scenario] = {}
     for entry in sorted(root.iterdir(), key=lambda f: f.name):
         if entry.name.endswith(".toml"):
-            sc = _parse(entry.read_text(encoding="utf-8"), f"scenario library file {entry.name}")
+            sc = parse_scenario(entry.read_text(encoding="utf-8"), f"scenario library file {entry.name}")
             if sc.name != entry.name.removesuffix(".toml"):
                 raise ScenarioError(f"scenario library file {entry.name} is named {sc.name!r}")
             found[sc.name] = sc

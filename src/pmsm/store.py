@@ -126,6 +126,7 @@ class _ScenarioSourceShape(_Shape):
     given: str
     path: str | None = None
     sha256: str | None = None
+    text: str | None = None
 
 
 class _StudyShape(_Shape):
@@ -307,6 +308,10 @@ class Store:
                 "completed": None,
                 "invocations": [],
             }
+        else:
+            # the same study resumed: where its scenario files lie now, and their text (a store written before the
+            # text was kept gets it here, so that its report can replay them wherever the files go)
+            m["study"]["scenarios"] = study.canonical()["scenarios"]
         store.manifest = m
         store.save_manifest()  # before any result: a folder with results always has its manifest
         store._clean_temporaries()

@@ -25,6 +25,7 @@ before the whole file has been checked (options are checked by building the plug
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -143,7 +144,7 @@ class Study:
     chunk_runs: int
     config: DriveConfig
     scenarios: dict[str, Scenario]  # by name, in file order
-    scenario_sources: dict[str, dict]  # name -> {"given": ..., "path": ..., "sha256": ...}
+    scenario_sources: dict[str, dict]  # name -> {"given": ..., "path": ..., "sha256": ..., "text": ...}
     cells: tuple[Cell, ...]
     paired: tuple[tuple[str, str], ...]  # (cell id, reference cell id)
     analyses: tuple[dict, ...]
@@ -184,17 +185,21 @@ class Study:
         return sum(c.runs for c in self.cells)
 
 
+_UNHASHED = {"path", "text"}  # a scenario source's keys that do not make another study (sha256 counts the content)
+
+
 def study_hash(canonical: dict[str, Any]) -> str:
     """The hash of a study's :meth:`Study.canonical` form (also of one read back from a manifest's JSON).
 
-    A scenario file counts by its content (``sha256``), not by where it lies: the absolute ``path`` the
-    manifest keeps (to replay from) is left out, so a study moved with its files, or run from another checkout,
-    is the same study and resumes."""
+    A scenario file counts by its content (``sha256``), not by where it lies: the absolute ``path`` and the
+    ``text`` the manifest keeps (to replay from; the text is what ``sha256`` is the digest of) are left out, so a
+    study moved with its files, or run from another checkout, is the same study and resumes, and a store
+    written before the text was kept keeps its hash."""
     sources = canonical.get("scenarios") or {}
-    if any(isinstance(v, dict) and "path" in v for v in sources.values()):
+    if any(isinstance(v, dict) and _UNHASHED & set(v) for v in sources.values()):
         canonical = {
             **canonical,
-            "scenarios": {k: {f: x for f, x in v.items() if f != "path"} for k, v in sources.items()},
+            "scenarios": {k: {f: x for f, x in v.items() if f not in _UNHASHED} for k, v in sources.items()},
         }
     text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -318,8 +323,13 @@ def _scenarios(entries: list[Any], runs: int, base: Path) -> tuple[dict[str, Sce
             if not p.is_file():
                 raise _FailError(f"{key}: scenario file {entry!r} not found (paths are relative to the study file)")
             arg = str(p)
+            data = p.read_bytes()
             source["path"] = str(p)
-            source["sha256"] = hashlib.sha256(p.read_bytes()).hexdigest()
+            source["sha256"] = hashlib.sha256(data).hexdigest()
+            with contextlib.suppress(UnicodeDecodeError):  # not UTF-8: get_scenario says so, naming the file
+                # the content itself, kept in the store: a report of a moved or copied store replays the scenario
+                # that ran, wherever (and whether) the file now lies
+                source["text"] = data.decode("utf-8")
         try:
             sc = get_scenario(arg)
         except ValueError as e:
