@@ -435,3 +435,47 @@ def test_a_study_moved_with_its_scenario_file_resumes_and_a_changed_one_is_named
         fh.write("# edited\n")
     code, text, err = cli(capsys, "study", "run", str(b / "s.toml"), "--out", str(b / "out"))
     _one_line(code, text, err, "holds a different study ('small'", "; its scenarios differ);")
+
+
+def test_status_after_kill_9_says_the_wall_time_is_unknown_and_gives_the_stored_compute_time(tiny, tmp_path, capsys):
+    """kill -9 records no end: `wall time: 0.0 s` beside cells done was a wrong number. The killed invocation's
+    time is unknown, and the compute time of the stored runs is in their files."""
+    study, _, _ = tiny
+    store = Store.create(tmp_path / "k", study)
+    store.begin(scheduler="local", workers=None, threads=1)
+    store.write_chunk(study.cells[0].id, 0, 7, {"run": np.arange(7)}, {"wall_s": 1.25})
+    store.write_chunk(study.cells[0].id, 7, 14, {"run": np.arange(7, 14)}, {"wall_s": 2.5})
+    store.close()  # the process died here: no end() written
+    code, text, _ = cli(capsys, "study", "status", str(tmp_path / "k"))
+    assert code == 0, text
+    assert "wall time: unknown (1 invocation(s) killed before recording their time)" in text
+    assert "compute time of the 14 stored runs: 3.8 s" in text and "0.0 s" not in text
+    assert "killed (no end time)" in text
+    info = json.loads(cli(capsys, "study", "status", str(tmp_path / "k"), "--json")[1])
+    assert (info["wall_s"], info["wall_s_unknown"], info["compute_s"]) == (None, 1, 3.75)
+    # a later invocation that ends records its time; the killed one stays unknown
+    store = Store.create(tmp_path / "k", study)
+    store.begin(scheduler="local", workers=None, threads=1)
+    store.end("interrupted", 4.0)
+    store.close()
+    code, text, _ = cli(capsys, "study", "status", str(tmp_path / "k"))
+    assert "wall time: 4.0 s over 1 invocation(s), and unknown for 1 invocation(s) killed" in text
+
+
+def test_status_refuses_a_truncated_chunk_as_study_run_does(tiny, tmp_path, capsys):
+    """A chunk that `study run` refuses when it merges the cell is not "kept": status applies the same check."""
+    study, _, _ = tiny
+    root = tmp_path / "t"
+    store = Store.create(root, study)
+    cell = study.cells[0].id
+    store.write_chunk(cell, 0, 7, {"run": np.arange(7)}, {"wall_s": 1.0})
+    store.close()
+    chunk = store.chunk_path(cell, 0, 7)
+    chunk.write_bytes(chunk.read_bytes()[:100])  # truncated (another program, a disk fault)
+    code, text, err = cli(capsys, "study", "status", str(root))
+    assert code == 2 and text == "" and err.count("\n") == 1, err
+    assert err.startswith(f"error: {chunk}: unreadable (") and err.endswith("delete it and resume the study\n")
+    f = tmp_path / "s.toml"
+    f.write_text(TEXT)
+    code, _, run_err = cli(capsys, "study", "run", str(f), "--out", str(root))
+    assert code == 2 and run_err == err  # the same line: the same check

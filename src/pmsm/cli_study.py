@@ -65,9 +65,23 @@ def _duration(start: str | None, end: str | None) -> float | None:
     return (_dt.datetime.fromisoformat(end) - _dt.datetime.fromisoformat(start)).total_seconds()
 
 
-def _wall_s(manifest: dict) -> float:
-    """The compute time of all the invocations that wrote a store."""
-    return sum(i.get("wall_s") or _duration(i["started"], i["ended"]) or 0.0 for i in manifest["invocations"])
+def _wall_s(manifest: dict, running: bool = False) -> tuple[float | None, int]:
+    """The wall time of the invocations that wrote a store, from what the manifest recorded: the sum over those
+    whose time is known (None if none is), and how many have none (killed: ``kill -9`` records no end).
+
+    A running study's last invocation counts its time so far. A killed one's time is not guessed: 0 s beside
+    cells done would be a wrong number, not an unknown one."""
+    known, unknown = [], 0
+    invs = manifest["invocations"]
+    for i in invs:
+        t = i.get("wall_s") or _duration(i["started"], i["ended"])
+        if t is None and running and i is invs[-1]:
+            t = _duration(i["started"], _dt.datetime.now(_dt.UTC).isoformat())
+        if t is None:
+            unknown += 1
+        else:
+            known.append(t)
+    return (sum(known) if known else None), unknown
 
 
 def _provenance(folder: Path, manifest: dict) -> dict:
@@ -78,7 +92,7 @@ def _provenance(folder: Path, manifest: dict) -> dict:
         "study_sha256": manifest["study_sha256"],
         "created": manifest["created"],
         "completed": manifest["completed"],
-        "wall_s": _wall_s(manifest),
+        "wall_s": _wall_s(manifest)[0],
         "invocations": [
             {k: i.get(k) for k in ("started", "ended", "outcome", "scheduler", "workers", "threads", "host")}
             | {"git_commit": i.get("git_commit"), "versions": i.get("versions", {})}
@@ -102,7 +116,9 @@ def status_cmd(
     runs_done = sum(c["runs_done"] for c in cells)
     runs = sum(c["runs"] for c in cells)
     invs = m["invocations"]
-    wall = _wall_s(m)
+    running = store.is_running()
+    wall, unknown = _wall_s(m, running)
+    computed = [c["compute_s"] for c in cells if c["compute_s"] is not None]
     info = {
         "study": m["study"]["name"],
         "study_sha256": m["study_sha256"],
@@ -112,6 +128,8 @@ def status_cmd(
         "runs_done": runs_done,
         "runs": runs,
         "wall_s": wall,
+        "wall_s_unknown": unknown,
+        "compute_s": sum(computed) if computed else None,
         "created": m["created"],
         "completed": m["completed"],
         "invocations": [
@@ -121,7 +139,6 @@ def status_cmd(
         ],
         "per_cell": cells,
     }
-    running = store.is_running()
     info["running"] = running
     if as_json:
         typer.echo(json_text(info))
@@ -132,7 +149,14 @@ def status_cmd(
         f"  cells: {counts['done']} done, {counts['partial']} partial, {counts['pending']} pending (of {len(cells)})"
     )
     typer.echo(f"  runs:  {runs_done} of {runs} ({100 * runs_done / runs:.1f}%)")
-    typer.echo(f"  wall time: {wall:.1f} s over {len(invs)} invocation(s); created {m['created']}")
+    killed = f"{unknown} invocation(s) killed before recording their time"
+    if wall is None:
+        typer.echo(f"  wall time: unknown ({killed}); created {m['created']}")
+    else:
+        more = f", and unknown for {killed}" if unknown else ""
+        typer.echo(f"  wall time: {wall:.1f} s over {len(invs) - unknown} invocation(s){more}; created {m['created']}")
+    if info["compute_s"] is not None:
+        typer.echo(f"  compute time of the {runs_done} stored runs: {info['compute_s']:.1f} s")
 
     def outcome(i: dict) -> str:
         if i["ended"]:

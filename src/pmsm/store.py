@@ -26,6 +26,7 @@ import contextlib
 import datetime as _dt
 import fcntl
 import json
+import math
 import os
 import re
 import shutil
@@ -551,23 +552,28 @@ class Store:
 
     # ---- status --------------------------------------------------------------------------------------------
 
-    def status(self) -> list[dict]:
-        """Per cell: state (done / partial / pending), runs done of runs, compute time so far."""
+    def status(self, *, check: bool = True) -> list[dict]:
+        """Per cell: state (done / partial / pending), runs done of runs, and ``compute_s``, the compute time
+        that produced its stored runs (from the files' metadata; None where unknown).
+
+        With ``check`` (the default) every stored file is read with the checks of :meth:`read_cell`, which is
+        what ``pmsm study run`` applies when it merges the chunks: a damaged or foreign file is the same one-line
+        error here as there, never counted as kept. Without it only the file names are listed (the count of a
+        Ctrl-C's message, which must not fail on a file that the next run will name).
+        """
         out = []
         chunk_runs = self.study["chunk_runs"]
         for c in self.cells():
-            if self.is_complete(c["id"]):
-                path = self.cell_path(c["id"])
-                md = _parquet(path, pq.read_metadata)
-                n = md.num_rows
-                self._check_owner(path, json.loads((md.metadata or {}).get(_META, b"{}")), c)
-                if n != c["runs"]:  # not "done": its rows are not the cell's runs
-                    raise ValueError(_mismatch(path, n, c["runs"]))
-                state = "done"
+            done = set() if self.is_complete(c["id"]) else self.done_chunks(c["id"])
+            compute: float | None = None
+            if check:
+                got = self.read_cell(c["id"], partial=True)
+                n = 0 if got is None else len(next(iter(got[0].values())))
+                if got is not None and math.isfinite(got[1].get("wall_s", math.nan)):
+                    compute = float(got[1]["wall_s"])
             else:
-                done = self.done_chunks(c["id"])
-                n = sum(hi - lo for lo, hi in done)
-                state = "partial" if done else "pending"
+                n = c["runs"] if self.is_complete(c["id"]) else sum(hi - lo for lo, hi in done)
+            state = "done" if self.is_complete(c["id"]) else ("partial" if done else "pending")
             out.append(
                 {
                     "id": c["id"],
@@ -575,6 +581,7 @@ class Store:
                     "runs_done": n,
                     "runs": c["runs"],
                     "chunks": -(-c["runs"] // chunk_runs),
+                    "compute_s": compute,
                 }
             )
         return out

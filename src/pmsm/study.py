@@ -289,7 +289,7 @@ def run_study_file(
         if store.discard():  # a new store with no run in it: nothing to keep, no study left to refuse another
             raise StudyInterruptedError(f"no run had finished; nothing was kept in {out}") from None
         store.end("interrupted", time.perf_counter() - t0)
-        done = sum(c["runs_done"] for c in store.status())
+        done = sum(c["runs_done"] for c in store.status(check=False))
         raise StudyInterruptedError(
             f"{done} of {study.total_runs} runs are kept in {out}; rerun the same command to finish the study"
         ) from None
