@@ -399,3 +399,36 @@ def test_a_full_disk_is_one_line_naming_the_file_and_the_mend(capsys, tmp_path, 
     assert err == f"error: cannot write {out} (No space left on device); {mend}\n"
     assert out.read_text() == "an earlier result\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "rec.csv"]
+
+
+def test_scenarios_format_is_a_valid_scenario_and_the_text_readme_shows(capsys):
+    """An unknown key in a scenario file points at `pmsm scenarios --format`: it must print the format (README
+    shows the same text), and `pmsm scenarios --help` must say where the format is."""
+    from pathlib import Path
+
+    from pmsm.scenarios import FORMAT, parse_scenario
+
+    code, out, _ = run(capsys, "scenarios", "--format")
+    assert code == 0 and out == FORMAT
+    sc = parse_scenario(out)
+    assert sc.name == "load-step" and sc.truth.plant == "euler-ab"
+    for key in ("[prior]", "[reference]", "[load]", "[truth]", "[truth.inverter]", "[truth.sensor]", "horizon_s"):
+        assert key in out, key
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert f"```toml\n{FORMAT}```" in readme
+    code, out, _ = run(capsys, "scenarios", "--help")
+    assert code == 0 and "pmsm scenarios --format" in out and "README.md" in out
+
+
+def test_the_closing_hint_quotes_a_path_with_spaces(capsys, tmp_path):
+    """The command it prints can be pasted: a folder with a space in its name is quoted."""
+    import shlex
+
+    study = tmp_path / "s.toml"
+    study.write_text('scenarios = ["seed-ptheta-1"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 2\n'
+                     "horizon_s = 0.01\n")  # fmt: skip
+    out_dir = str(tmp_path / "my results")
+    code, out, err = run(capsys, "study", "run", str(study), "--out", out_dir)
+    assert code == 0, err
+    hint = out.split("`")[1]
+    assert hint == f"pmsm report {shlex.quote(out_dir)} --out report.html" and shlex.split(hint)[2] == out_dir

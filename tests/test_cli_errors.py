@@ -100,6 +100,13 @@ def build_workspace(root: Path) -> None:
     huge = '[{scenario = "seed-ptheta-1", runs = 10000000000000}]'  # 10^13 runs: about 2 PiB
     (root / "huge.toml").write_text(study.replace('["seed-ptheta-1"]', huge))
     (root / "tasks.toml").write_text(study.replace("runs = 2", "runs = 2000000\nchunk_runs = 1"))
+    (root / "my study.toml").write_text(study)
+    scenario = 'name = "mine"\n[prior]\nx0 = [0, 0, 1, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n'
+    (root / "mine.toml").write_text(scenario)
+    (root / "latin1.toml").write_bytes(
+        scenario.replace('"mine"\n', '"mine"\ndescription = "caf\xe9"\n').encode("latin-1")
+    )
+    (root / "typo.toml").write_text("horizon = 1.0\n" + scenario)
     parts = root / "res" / "seed-ptheta-1__pi__ekf.parts"
     parts.mkdir(parents=True)
     write_table(parts / "part-000000.parquet", {"run": np.arange(3)})
@@ -343,6 +350,17 @@ CASES: list[tuple[list[str], str]] = [
     (["study", "run", "huge.toml", "--out", "new"], "runs=10000000000000 (one cell) needs about"),
     (["study", "run", "huge.toml", "--out", "new"], "lower runs"),
     (["study", "run", "tasks.toml", "--out", "new"], "makes 2000000 tasks (its cells' runs / chunk_runs)"),
+    # --- files of the wrong kind or encoding, named with the mend
+    (["compare", "--scenario", "latin1.toml"], "latin1.toml: the scenario file is not UTF-8 text (byte 0xe9 on line"),
+    (["compare", "--scenario", "latin1.toml"], "save it as UTF-8"),
+    (["simulate", "--scenario", "my study.toml"], "my study.toml is a study file (it has controllers, estimators,"),
+    (["simulate", "--scenario", "my study.toml"], "run it with `pmsm study run 'my study.toml' --out DIR`"),
+    (
+        ["compare", "--scenario", "typo.toml"],
+        "horizon: unknown key (check its spelling against the format that `pmsm scenarios --format` prints)",
+    ),
+    (["study", "run", "mine.toml", "--out", "new"], "mine.toml is a scenario file, not a study;"),
+    (["study", "run", "latin1.toml", "--out", "new"], "latin1.toml: the study file is not UTF-8 text"),
     (["study", "status", "nodir"], "no such folder"),
     (["study", "export", "nodir", "--netcdf", "x.nc"], "no such folder"),
     (["study", "diff", "nodir", "nodir"], "no such folder"),

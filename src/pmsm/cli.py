@@ -314,8 +314,21 @@ WideOpt = Annotated[bool, typer.Option("--wide", help="show every column, howeve
 
 
 @command("scenarios")
-def scenarios_cmd() -> None:
-    """List the scenarios, estimators, controllers and plants, with one-line descriptions."""
+def scenarios_cmd(
+    show_format: Annotated[
+        bool, typer.Option("--format", help="print the format of a scenario file (every key, what it means)")
+    ] = False,
+) -> None:
+    """List the scenarios, estimators, controllers and plants, with one-line descriptions.
+
+    A scenario of your own is a TOML file given wherever a scenario name goes (--scenario FILE.toml, a study
+    file's scenarios); `pmsm scenarios --format` prints its format, README.md ("Scenario files") explains it.
+    """
+    if show_format:
+        from pmsm.scenarios import FORMAT
+
+        typer.echo(FORMAT, nl=False)
+        return
     reg = _registries()
     for title, what in (("scenarios", "scenario"), ("estimators", "estimator"), ("controllers", "controller"),
                         ("plants", "plant")):  # fmt: skip

@@ -6,6 +6,7 @@ User errors are ``ValueError``s with one line, which :func:`pmsm.cli.main` print
 from __future__ import annotations
 
 import datetime as _dt
+import shlex
 from pathlib import Path
 from typing import Annotated
 
@@ -55,7 +56,7 @@ def run_cmd(
     res = run_study_file(study, out, scheduler=scheduler, workers=workers, threads=threads, force=force)
     typer.echo(
         f"{study.name}: {len(res.records)} cells complete in {out} ({res.runs_computed} runs computed now, "
-        f"{res.wall_s:.1f} s); `pmsm report {out} --out report.html` renders it"
+        f"{res.wall_s:.1f} s); `pmsm report {shlex.quote(out)} --out report.html` renders it"
     )
 
 

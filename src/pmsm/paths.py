@@ -15,7 +15,7 @@ import uuid
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["check_output_dir", "check_output_file", "same_file", "write_mend"]
+__all__ = ["check_output_dir", "check_output_file", "not_utf8", "same_file", "write_mend"]
 
 
 def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
@@ -42,6 +42,19 @@ def write_mend(err: int | None) -> str:
     if err in (errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR, errno.EISDIR):
         return "choose another file name"
     return "check the disk and the folder, or write to another place"
+
+
+def not_utf8(path: str | os.PathLike[str], err: UnicodeDecodeError, what: str) -> str:
+    """One line for a ``what`` file (TOML, so UTF-8 by definition) that is not UTF-8: the file, the first bad byte
+    and where it is, and the mend. Python's own text (``'utf-8' codec can't decode byte 0xe9 in position 12:
+    invalid continuation byte``) names neither the file nor what to do."""
+    byte = err.object[err.start : err.start + 1].hex() if isinstance(err.object, bytes | bytearray) else "?"
+    line = err.object[: err.start].count(b"\n") + 1 if isinstance(err.object, bytes | bytearray) else None
+    where = f" on line {line}" if line is not None else ""
+    return (
+        f"{path}: the {what} is not UTF-8 text (byte 0x{byte}{where}, e.g. an accented letter saved as Latin-1); "
+        "save it as UTF-8 in your editor (or convert it: iconv -f latin1 -t utf-8)"
+    )
 
 
 def _probe(folder: Path, flag: str, shown: str) -> None:

@@ -12,29 +12,8 @@ Everything not given is ideal: the seed's three scenarios are the filter's own m
 
 The package ships a library (``pmsm/scenario_library/*.toml``); :func:`get_scenario` takes a library name or a
 path to a user's file. Every key is validated; an error names the file, the key and the problem in one line.
-Example (the library's ``load-step``)::
-
-    name = "load-step"
-    description = "0.5 N m load step at t = 1 s after a locked start"
-    horizon_s = 3.0
-    [prior]
-    x0 = [0.0, 0.0, 1.0, 1.5707963267948966]
-    P0 = [0.01, 0.01, 0.01, 0.01]          # 4 numbers (diagonal) or a 4x4 matrix
-    [reference]
-    points = [[0.0, 1.0015]]
-    [load]
-    points = [[0.0, 0.0], [1.0, 0.0], [1.0, 0.5]]
-    [truth]
-    plant = "euler-ab"                      # euler-ab | salient-dq | continuous
-    motor = { Psi_pm = 0.179 }              # plant only; any MotorParams field but dt
-    delay_samples = 0                       # 1: u_t is applied from t+1 to t+2
-    n_sub = 10                              # RK4 substeps per sample (continuous plant)
-    [truth.inverter]
-    dead_time_voltage = 0.0                 # U_dt [V]: phase voltage error -U_dt sign(i_phase)
-    [truth.sensor]
-    offset = [0.0, 0.0]                     # [A] on i_alpha, i_beta
-    gain = [1.0, 1.0]
-    quantization = 0.0                      # ADC step [A]; 0: none
+:data:`FORMAT` is the format, every key with what it means (``pmsm scenarios --format`` prints it; README's
+"Scenario files" shows the same text).
 """
 
 from __future__ import annotations
@@ -51,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pmsm.params import DriveConfig, MotorParams, check_covariance
 
 __all__ = [
+    "FORMAT",
     "SCENARIOS",
     "Inverter",
     "Prior",
@@ -63,6 +43,31 @@ __all__ = [
     "parse_scenario",
     "scenario_names",
 ]
+
+#: A scenario file, every key with what it means (every key but ``name`` and ``[prior]`` optional): what
+#: ``pmsm scenarios --format`` prints and an unknown key's error points at. README shows this text (a test checks).
+FORMAT = """\
+name = "load-step"
+description = "0.5 N m load step at t = 1 s after a locked start"
+horizon_s = 3.0
+[prior]                        # x(0|0) and P0: 4 numbers (diagonal) or a 4x4 matrix
+x0 = [0.0, 0.0, 1.0, 1.5707963267948966]
+P0 = [0.01, 0.01, 0.01, 0.01]
+[reference]                    # omega_bar(t), piecewise linear through [t, value] points, held after the last;
+points = [[0.0, 1.0015]]       # a repeated t is a jump
+[load]                         # T_L(t) on the plant, same form; default none
+points = [[0.0, 0.0], [1.0, 0.0], [1.0, 0.5]]
+[truth]                        # the plant; estimators and controllers keep the nominal drive (--config)
+plant = "euler-ab"             # euler-ab | salient-dq | continuous (n_sub = 10 RK4 substeps per sample)
+motor = { Psi_pm = 0.1989 }    # any motor parameter but dt, for the plant only
+delay_samples = 0              # 1: the voltage computed at t is applied from t + 1
+[truth.inverter]
+dead_time_voltage = 0.0        # U_dt [V]: the phase voltage error -U_dt sign(i_phase)
+[truth.sensor]
+offset = [0.0, 0.0]            # [A], per axis
+gain = [1.0, 1.0]
+quantization = 0.0             # ADC step [A]
+"""
 
 OMEGA_LIMIT = 30.0  # rad/s: section 2.2 keeps requests in [-30, 30]
 PLANT_NAMES = ("euler-ab", "salient-dq", "continuous")
@@ -311,7 +316,7 @@ def _first_error(e: ValidationError) -> str:
     loc = ".".join(str(x) for x in err["loc"]) or "file"
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
-        msg = "unknown key (check its spelling against the scenario format in `pmsm scenarios --help`)"
+        msg = "unknown key (check its spelling against the format that `pmsm scenarios --format` prints)"
     elif err["type"] == "missing":
         msg = "required key is missing"
     return f"{loc}: {msg}"
@@ -319,12 +324,20 @@ def _first_error(e: ValidationError) -> str:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate one scenario file; raises :class:`ScenarioError` with a one-line message."""
+    from pmsm.paths import not_utf8
+
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_bytes().decode("utf-8")
     except OSError as e:
         raise ScenarioError(f"cannot read scenario file {p}: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(not_utf8(p, e, "scenario file")) from None
     return parse_scenario(text, str(p))
+
+
+#: Keys of a study file (:mod:`pmsm.studyfile`) that no scenario has.
+_STUDY_KEYS = {"scenarios", "estimators", "controllers", "plants", "runs", "paired", "analysis"}
 
 
 def parse_scenario(text: str, where: str = "scenario") -> Scenario:
@@ -333,6 +346,13 @@ def parse_scenario(text: str, where: str = "scenario") -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{where}: not valid TOML ({e})") from None
+    if _STUDY_KEYS & set(data) and "prior" not in data:  # "unknown key 'scenarios'" would send one to the format
+        import shlex
+
+        raise ScenarioError(
+            f"{where} is a study file (it has {', '.join(sorted(_STUDY_KEYS & set(data)))}), not a scenario; "
+            f"run it with `pmsm study run {shlex.quote(where)} --out DIR`"
+        )
     try:
         return Scenario.model_validate(data)
     except ValidationError as e:

@@ -239,8 +239,12 @@ def load_study(path: str | Path) -> Study:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ValueError(f"{p}: study file not found; check the path") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"{p}: cannot read the study file ({getattr(e, 'strerror', None) or e})") from None
+    except UnicodeDecodeError as e:
+        from pmsm.paths import not_utf8
+
+        raise ValueError(not_utf8(p, e, "study file")) from None
+    except OSError as e:
+        raise ValueError(f"{p}: cannot read the study file ({e.strerror or e})") from None
     return parse_study(text, path=p)
 
 
@@ -252,6 +256,11 @@ def parse_study(text: str, path: str | Path | None = None) -> Study:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{where}: not valid TOML ({e})") from None
+    if "prior" in data and "scenarios" not in data:  # "unknown key 'prior'" would not say what it is
+        raise ValueError(
+            f"{where} is a scenario file, not a study; name it in a study file's scenarios, or run it with "
+            "`pmsm compare --scenario FILE`"
+        )
     try:
         f = _File.model_validate(data)
     except ValidationError as e:
