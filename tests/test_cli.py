@@ -241,8 +241,9 @@ def test_estimate_refuses_another_time_step_and_resamples_when_asked(capsys, tmp
     ms = tmp_path / "ms.csv"
     write_table(ms, {"t": d["t"] * 1e3, **plain})
     code, _, err = run(capsys, "estimate", str(ms), "--out", str(tmp_path / "x.csv"))
-    assert code == 2 and "t advances by 125 ms per row (median), but the drive samples every 125 us" in err
-    assert "t looks like milliseconds" in err
+    assert code == 2 and "t advances by 0.125 per row (median), which in seconds is 1000 times the drive's dt" in err
+    assert "t looks like milliseconds; convert it to seconds (divide t by 1000: the drive's dt)" in err
+    assert "--resample" not in err  # it would make 1000 rows of each
     half = tmp_path / "half.csv"  # every other sample: 250 us apart
     write_table(half, {"t": d["t"][::2], **{k: v[::2] for k, v in plain.items()}})
     code, _, err = run(capsys, "estimate", str(half), "--out", str(tmp_path / "x.csv"))
@@ -325,11 +326,14 @@ def test_estimator_options_reach_the_estimators(capsys, tmp_path, monkeypatch):
 def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
     """Memory that a command would need is refused before the work, naming what to change; memory that runs
     out regardless is one line naming the command's own options."""
-    span = tmp_path / "span.csv"
-    span.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n0,0.1,0.1,1,1\n1e6,0.1,0.1,1,1\n")
+    span = tmp_path / "span.csv"  # 200 rows 10 ms apart: resampled, 16,000 rows (80 per row, within bounds)
+    rows = "".join(f"{k * 0.01:.2f},0.1,0.1,1,1\n" for k in range(200))
+    span.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n" + rows)
+    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 10**6)
     code, _, err = run(capsys, "estimate", str(span), "--resample", "--out", str(tmp_path / "e.csv"))
-    assert code == 2 and "resampling" in err and "8000000001 samples needs about" in err and err.count("\n") == 1
+    assert code == 2 and "resampling" in err and "15921 samples needs about" in err and err.count("\n") == 1
     assert not (tmp_path / "e.csv").exists()
+    monkeypatch.undo()
     code, _, err = run(capsys, "bench", "--batch-runs", "2", "--steps", "99999999999999", "--controllers", "")
     assert code == 2 and "--steps must be from 4 to 10000000" in err
 
@@ -432,3 +436,22 @@ def test_the_closing_hint_quotes_a_path_with_spaces(capsys, tmp_path):
     assert code == 0, err
     hint = out.split("`")[1]
     assert hint == f"pmsm report {shlex.quote(out_dir)} --out report.html" and shlex.split(hint)[2] == out_dir
+
+
+def test_resample_of_a_time_column_in_microseconds_is_refused_naming_the_unit(capsys, tmp_path):
+    """8 rows with t in microseconds: the advice was --resample, which then wrote 7,000,001 rows (437 MB) with
+    exit 0. The advice names the unit; --resample refuses a blow-up of the row count, naming the numbers."""
+    rec = tmp_path / "us.csv"
+    rec.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n" + "".join(f"{125 * k},0.1,0.1,1,1\n" for k in range(8)))
+    out = tmp_path / "e.csv"
+    code, _, err = run(capsys, "estimate", str(rec), "--out", str(out))
+    assert code == 2 and err.count("\n") == 1
+    assert "t looks like microseconds; convert it to seconds (divide t by 1e+06: the drive's dt)" in err
+    assert "--resample" not in err
+    code, _, err = run(capsys, "estimate", str(rec), "--resample", "--out", str(out))
+    assert code == 2 and err.count("\n") == 1
+    assert (
+        f"{rec}: --resample onto dt = 125 us would make 7,000,001 rows from 8 (875,000 per row, more than 100)" in err
+    )
+    assert "t looks like microseconds: convert it to seconds" in err
+    assert not out.exists()

@@ -641,10 +641,15 @@ def test_time_step_check() -> None:
     with pytest.raises(RecordedDataError, match=r"t advances by 1 ms per row \(median\), but the drive samples every "
                        r"125 us \(motor.dt\); pass --resample"):  # fmt: skip
         check_time_step(_rec(np.arange(10) * 1e-3), 125e-6, name="r.csv")
-    with pytest.raises(RecordedDataError, match="t looks like milliseconds: convert it to seconds"):
+    with pytest.raises(RecordedDataError, match=r"t looks like milliseconds; convert it to seconds \(divide t by "
+                       r"1000: the drive's dt\)$"):  # fmt: skip
         check_time_step(_rec(np.arange(10) * 0.125), 125e-6)
-    with pytest.raises(RecordedDataError, match="t looks like microseconds"):
+    with pytest.raises(RecordedDataError, match=r"t looks like microseconds; .* by 1e\+06: the drive's dt\)$"):
         check_time_step(_rec(np.arange(10) * 125.0), 125e-6)
+    with pytest.raises(RecordedDataError, match=r"milliseconds; .* by 1000: 100 us, then --resample onto dt\)$"):
+        check_time_step(_rec(np.arange(10) * 0.1), 125e-6)  # 10 kHz written in ms: seconds first, then resample
+    with pytest.raises(RecordedDataError, match="pass --resample"):  # 1 kHz in seconds: no unit to blame
+        check_time_step(_rec(np.arange(10) * 1e-3), 125e-6)
     gap = np.arange(10) * 125e-6
     gap[6:] += 125e-6
     with pytest.raises(RecordedDataError, match=r"not evenly spaced: t advances by 250 us at data row 7") as e:
@@ -667,6 +672,10 @@ def test_resample_holds_voltages_and_interpolates_currents() -> None:
     np.testing.assert_array_equal(r.u[:4], [[1, -1], [1, -1], [3, -3], [3, -3]])  # u_k applied from t_k to t_k+1
     assert np.isnan(r.u[4]).all() and r.measured == ("y_alpha", "y_beta")
     assert len(resample(rec, 0.3)) == 14  # 0, 0.3, ..., 3.9
+    assert len(resample(rec, 4 / 299)) == 300  # 100 rows per recorded row: the most
+    with pytest.raises(RecordedDataError, match=r"would make 301 rows from 3 \(100.3 per row, more than 100\); a "
+                       r"recording sampled every 2 s is too sparse"):  # fmt: skip
+        resample(rec, 4 / 300)
     with pytest.raises(ValueError, match="dt must be a positive number"):
         resample(rec, 0.0)
 

@@ -553,7 +553,7 @@ def estimate_cmd(
     rec = read_recorded(recorded)
     dt = cfg.motor.dt
     if resample:
-        n = resampled_rows(rec, dt)  # the grid and the filter over it, before either is built
+        n = resampled_rows(rec, dt, name=str(recorded))  # the grid and the filter over it, before either is built
         need = n * RESAMPLE_ROW_BYTES + offline_memory(n)
         _memory(need, f"resampling {recorded} onto {n} samples", "resample a shorter span (split the recording)")
         rec = resample_recording(rec, dt)

@@ -26,6 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 __all__ = [
+    "MAX_RESAMPLE_FACTOR",
     "READ_FORMATS",
     "REQUIRED_COLUMNS",
     "RESAMPLE_ROW_BYTES",
@@ -514,24 +515,71 @@ def check_time_step(rec: Recorded, dt: float, *, name: str = "recording", rtol: 
             column="t",
             row=k + 2,
         )
-    ratio = med / dt
-    unit = ""
-    for factor, what in ((1e3, "milliseconds"), (1e6, "microseconds")):
-        if abs(ratio / factor - 1) < 1e-3:
-            unit = f" (t looks like {what}: convert it to seconds)"
+    unit = _time_unit(med, dt)
+    if unit is not None:  # --resample would interpolate a few rows onto millions: no help, and a huge file
+        what, factor, after = unit
+        match = "the drive's dt" if abs(after - dt) <= rtol * dt else f"{_duration(after)}, then --resample onto dt"
+        raise RecordedDataError(
+            f"{name}: t advances by {med:.6g} per row (median), which in seconds is {factor:g} times the drive's dt "
+            f"of {_duration(dt)}: t looks like {what}; convert it to seconds (divide t by {factor:g}: {match})",
+            path=name,
+            column="t",
+        )
     raise RecordedDataError(
         f"{name}: t advances by {_duration(med)} per row (median), but the drive samples every {_duration(dt)} "
-        f"(motor.dt){unit}; pass --resample to interpolate onto dt, or set motor.dt to {med:.6g} in --config",
+        f"(motor.dt); pass --resample to interpolate onto dt, or set motor.dt to {med:.6g} in --config",
         path=name,
         column="t",
     )
 
 
-def resampled_rows(rec: Recorded, dt: float) -> int:
-    """Rows of :func:`resample`'s grid, computed without building it (to check its memory first)."""
+#: Time units a recording's ``t`` may have been written in by mistake (the factor to seconds).
+_UNITS = (("microseconds", 1e6), ("milliseconds", 1e3))
+
+
+def _time_unit(step: float, dt: float) -> tuple[str, float, float] | None:
+    """``(unit, factor, step in seconds)`` if a spacing of ``step`` "seconds" is far too long for ``dt`` but right,
+    within a factor of 4, once read in that unit (``t`` in ms or us); None otherwise."""
+    if not (np.isfinite(step) and step > 0) or step < 100 * dt:
+        return None
+    best = min(_UNITS, key=lambda u: abs(np.log(step / u[1] / dt)))
+    after = step / best[1]
+    return (best[0], best[1], after) if 0.25 <= after / dt <= 4 else None
+
+
+#: The most rows :func:`resample` makes per row of the recording: interpolating further invents the data (and
+#: a time column in the wrong unit makes millions of rows from a few).
+MAX_RESAMPLE_FACTOR = 100
+
+
+def _per_row(r: float) -> str:
+    return f"{r:,.0f}" if r >= 1000 else f"{r:.1f}"
+
+
+def resampled_rows(rec: Recorded, dt: float, *, name: str = "recording") -> int:
+    """Rows of :func:`resample`'s grid, computed without building it (to check its memory first).
+
+    Refused (``RecordedDataError``, one line with the numbers) when the grid would have more than
+    :data:`MAX_RESAMPLE_FACTOR` rows per recorded row: the filter would run on interpolated values, not on data,
+    and the usual cause is a time column in milliseconds or microseconds (8 rows became 7,000,001, 437 MB)."""
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-    return int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
+    n = int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
+    if n > MAX_RESAMPLE_FACTOR * len(rec):
+        med = float(np.median(np.diff(rec.t)))
+        unit = _time_unit(med, dt)
+        why = (
+            f"t looks like {unit[0]}: convert it to seconds (divide t by {unit[1]:g})"
+            if unit is not None
+            else f"a recording sampled every {_duration(med)} is too sparse for the drive's dt; record faster"
+        )
+        raise RecordedDataError(
+            f"{name}: --resample onto dt = {_duration(dt)} would make {n:,} rows from {len(rec):,} "
+            f"({_per_row(n / len(rec))} per row, more than {MAX_RESAMPLE_FACTOR}); {why}",
+            path=name,
+            column="t",
+        )
+    return n
 
 
 #: Bytes per row that :func:`resample` holds at its peak: the grid, the currents, the voltages, the indices.
