@@ -64,7 +64,7 @@ def test_compare_table_fits_80_columns(capsys, monkeypatch):
     assert out[0].startswith("seed-ptheta-0.01: 4 runs x 0.01 s")
     assert max(len(line) for line in out) <= 80, out
     assert out[1].split()[:3] == ["controller", "estimator", "loss"] and "wrong dir." in out[1]
-    assert out[-1].startswith("(more with --wide: ") and "NEES" in out[-1]
+    assert out[-1].startswith("(more with --wide: ") and "diverged" in out[-1]
     monkeypatch.setenv("COLUMNS", "80")
     with pytest.raises(SystemExit):
         main(["compare", "--scenario", "seed-ptheta-0.01", "--runs", "4", "--horizon", "0.01", "--estimator", "ekf",
@@ -122,3 +122,46 @@ def test_progress_goes_to_stderr_and_stdout_stays_json(capsys, monkeypatch):
     assert [r["runs"] for r in records] == [40]
     assert "study compare [" in term.getvalue() and "] 40/40 (100%) " in term.getvalue()
     assert term.getvalue().endswith("\n") and "\n" not in term.getvalue()[:-1]  # one line, finished at 100%
+
+
+def test_compare_wide_shows_every_per_cell_figure_of_the_json(capsys, monkeypatch):
+    """README says --wide shows every column; lost lock and the speed loss were in --json only. Every per-cell
+    figure of a record is in the wide table (the ones common to the scenario in its title), speeds with rpm."""
+    from pmsm.cli import _fmt
+    from pmsm.params import DriveConfig, rpm
+
+    argv = ["compare", "--scenario", "seed-ptheta-0.01", "--runs", "4", "--horizon", "0.01", "--estimator", "ekf"]
+    with pytest.raises(SystemExit):
+        main([*argv, "--json"])
+        raise SystemExit(0)
+    (rec,) = json.loads(capsys.readouterr().out)
+    monkeypatch.setenv("COLUMNS", "80")
+    with pytest.raises(SystemExit):
+        main([*argv, "--wide"])
+        raise SystemExit(0)
+    title, head, _, row = capsys.readouterr().out.splitlines()
+    for key in ("runs", "horizon_s", "seed", "q"):
+        assert f"{rec[key]:g}" in title, key
+    shown = {  # JSON key -> what the wide table shows for it
+        "loss_mean": f"{_fmt(rec['loss_mean'])} ± {_fmt(rec['loss_sem'], 2)}",
+        "loss_median": _fmt(rec["loss_median"]),
+        "loss_p95": _fmt(rec["loss_p95"]),
+        "speed_loss_mean": f"{_fmt(rec['speed_loss_mean'])} ± {_fmt(rec['speed_loss_sem'], 2)}",
+        "input_energy_mean": _fmt(rec["input_energy_mean"]),
+        "wrong_direction_rate": f"{100 * rec['wrong_direction_rate']:.2f}% [",
+        "lost_lock_rate": f"{100 * rec['lost_lock_rate']:.2f}% [{100 * rec['lost_lock_ci95'][0]:.2f}, ",
+        "lost_lock_s_mean": _fmt(rec["lost_lock_s_mean"], 3),
+        "rmse_omega": f"{_fmt(rec['rmse_omega'], 3)} ({_fmt(float(rpm(rec['rmse_omega'], DriveConfig().motor.p)), 3)})",
+        "rmse_theta": _fmt(rec["rmse_theta"], 3),
+        "nees_mean": _fmt(rec["nees_mean"], 3),
+        "nis_mean": _fmt(rec["nis_mean"], 3),
+    }
+    for key, text in shown.items():
+        assert text in row, (key, text, row)
+    for header in ("lost lock", "lock rate [95% CI]", "lost-lock s", "speed loss ± s.e.", "input energy", "NIS",
+                   "RMSE ω rad/s (rpm)", "wall s", "steps/s", "diverged", "wrong dir."):  # fmt: skip
+        assert header in head, header
+    counted = {"loss_sem", "speed_loss_sem", "wrong_direction", "wrong_direction_ci95", "lost_lock", "lost_lock_ci95",
+               "diverged", "controller", "estimator", "scenario", "option", "plant",
+               "wall_s", "steps_per_s"}  # fmt: skip  # timings: another run's, shown under their headers
+    assert set(rec) <= set(shown) | counted | {"runs", "horizon_s", "seed", "q"}, set(rec) - set(shown) - counted

@@ -351,27 +351,61 @@ def _print_table(title: str, columns: list, rows: list[list[str]], wide: bool) -
     typer.echo(render_table(title, columns, rows, width=table_width(), wide=wide))
 
 
-def _compare_table(scenario: str, records: list[dict], wide: bool) -> None:
+def _pm(mean: float, sem: float) -> str:
+    return f"{_fmt(mean)} ± {_fmt(sem, 2)}"
+
+
+def _rate_ci(rate: float, ci: list[float]) -> str:
+    return f"{100 * rate:.2f}% [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]"
+
+
+def _compare_table(scenario: str, records: list[dict], wide: bool, pole_pairs: float) -> None:
+    """One scenario's records as a table: every per-cell figure of ``--json`` that a table can show (``--wide``
+    shows them all; a narrow terminal drops the higher ranks first). Speeds are electrical rad/s with the
+    shaft's rpm beside them (``pole_pairs`` of the drive configuration)."""
     from pmsm.console import Column
+    from pmsm.params import rpm
 
     r0 = records[0]
-    cols = [
-        Column("controller", 0, "<"), Column("estimator", 0, "<"), Column("loss mean ± s.e.", 0),
-        Column("median", 3), Column("p95", 6), Column("wrong dir.", 1), Column("rate [95% CI]", 2),
-        Column("diverged", 4), Column("RMSE ω", 5), Column("RMSE θ", 5), Column("NEES", 7), Column("steps/s", 8),
+    lock = all("lost_lock" in r for r in records)  # rows stored before the engine recorded lost lock have none
+    options = any(r.get("option", "default") != "default" for r in records)
+    plants = len({r.get("plant") for r in records}) > 1
+
+    def shaft(omega: float) -> float:
+        return float(rpm(omega, pole_pairs))
+
+    spec: list[tuple[Column, Any]] = [
+        (Column("controller", 0, "<"), lambda r: r["controller"]),
+        (Column("estimator", 0, "<"), lambda r: r["estimator"]),
+        *([(Column("option", 0, "<"), lambda r: r["option"])] if options else []),
+        *([(Column("plant", 3, "<"), lambda r: str(r["plant"]))] if plants else []),
+        (Column("loss mean ± s.e.", 0), lambda r: _pm(r["loss_mean"], r["loss_sem"])),
+        (Column("median", 3), lambda r: _fmt(r["loss_median"])),
+        (Column("p95", 6), lambda r: _fmt(r["loss_p95"])),
+        (Column("wrong dir.", 1), lambda r: str(r["wrong_direction"])),
+        (Column("rate [95% CI]", 2), lambda r: _rate_ci(r["wrong_direction_rate"], r["wrong_direction_ci95"])),
+        *(
+            [
+                (Column("lost lock", 4), lambda r: str(r["lost_lock"])),
+                (Column("lock rate [95% CI]", 5), lambda r: _rate_ci(r["lost_lock_rate"], r["lost_lock_ci95"])),
+                (Column("lost-lock s", 9), lambda r: _fmt(r["lost_lock_s_mean"], 3)),
+            ]
+            if lock
+            else []
+        ),
+        (Column("diverged", 4), lambda r: str(r["diverged"])),
+        (Column("speed loss ± s.e.", 7), lambda r: _pm(r["speed_loss_mean"], r["speed_loss_sem"])),
+        (Column("input energy", 9), lambda r: _fmt(r["input_energy_mean"])),
+        (Column("RMSE ω rad/s (rpm)", 5), lambda r: f"{_fmt(r['rmse_omega'], 3)} ({_fmt(shaft(r['rmse_omega']), 3)})"),
+        (Column("RMSE θ", 5), lambda r: _fmt(r["rmse_theta"], 3)),
+        (Column("NEES", 7), lambda r: _fmt(r["nees_mean"], 3)),
+        (Column("NIS", 8), lambda r: _fmt(r["nis_mean"], 3)),
+        (Column("wall s", 10), lambda r: _fmt(r["wall_s"], 3)),
+        (Column("steps/s", 8), lambda r: f"{r['steps_per_s'] / 1e6:.2f}M"),
     ]  # fmt: skip
-    rows = []
-    for r in records:
-        lo, hi = r["wrong_direction_ci95"]
-        rows.append([
-            r["controller"], r["estimator"], f"{_fmt(r['loss_mean'])} ± {_fmt(r['loss_sem'], 2)}",
-            _fmt(r["loss_median"]), _fmt(r["loss_p95"]), str(r["wrong_direction"]),
-            f"{100 * r['wrong_direction_rate']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}]", str(r["diverged"]),
-            _fmt(r["rmse_omega"], 3), _fmt(r["rmse_theta"], 3), _fmt(r["nees_mean"], 3),
-            f"{r['steps_per_s'] / 1e6:.2f}M",
-        ])  # fmt: skip
+    rows = [[cell(r) for _, cell in spec] for r in records]
     title = f"{scenario}: {r0['runs']} runs x {r0['horizon_s']:g} s, seed {r0['seed']}, q = {r0['q']:g}"
-    _print_table(title, cols, rows, wide)
+    _print_table(title, [c for c, _ in spec], rows, wide)
 
 
 def _cells(scs: list[str], ests: list[str], ctrls: list[str]) -> list[tuple[str, str, str]]:
@@ -446,7 +480,7 @@ def compare_cmd(
         typer.echo(json_text(records))
         return
     for sc in dict.fromkeys(r["scenario"] for r in records):  # a scenario file's records carry its own name
-        _compare_table(sc, [r for r in records if r["scenario"] == sc], wide)
+        _compare_table(sc, [r for r in records if r["scenario"] == sc], wide, cfg.motor.p)
 
 
 _TRAJECTORY_SUFFIXES = (".csv", ".parquet", ".mat")

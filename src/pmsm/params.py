@@ -28,6 +28,7 @@ __all__ = [
     "default_drive",
     "load_config",
     "psd_factor",
+    "rpm",
     "validation_message",
 ]
 
@@ -60,6 +61,13 @@ class MotorParams(BaseModel):
     @property
     def L_q(self) -> float:
         return self.Ls if self.Lq is None else self.Lq
+
+
+def rpm(omega: float | np.ndarray, p: float) -> float | np.ndarray:
+    """Electrical speed ``omega`` [rad/s] (the state's, everywhere in pmsm) as the shaft's speed in revolutions
+    per minute, for a drive of ``p`` pole pairs: ``omega / p * 60 / (2 pi)``. A person reads a drive's speed in
+    rpm; 1 rad/s electrical is 2.39 rpm on the test system's 4 pole pairs."""
+    return omega / p * (60.0 / (2.0 * np.pi))
 
 
 def _is_number(x: object) -> bool:
