@@ -546,7 +546,8 @@ def simulate_cmd(
     if plot is not None:
         from pmsm.plotting import plot_trajectory
 
-        plot_trajectory(tr, plot, title=f"{scenario}, {controller}/{estimator}, seed {seed}, run {run}")
+        title = f"{scenario}, {controller}/{estimator}, seed {seed}, run {run}"
+        plot_trajectory(tr, plot, title=title, pole_pairs=cfg.motor.p)
         typer.echo(f"wrote {plot}")
 
 

@@ -1,4 +1,5 @@
-"""Figures: one trajectory (speed, wrapped angle error with its 2-sigma band, inputs) and loss distributions."""
+"""Figures: one trajectory (speed, wrapped angle error with its 2-sigma band, i_d and i_q, load, inputs) and loss
+distributions; all written atomically (:func:`save_figure`)."""
 
 from __future__ import annotations
 
@@ -58,23 +59,61 @@ def _finish(fig, path: str | Path, title: str) -> None:
     save_figure(fig, path)
 
 
-def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "") -> None:
-    """Speed (true, estimated, requested), wrapped theta error with +-2 sigma, and the inputs."""
+def _rpm_axis(ax, pole_pairs: float | None) -> None:
+    """The shaft's speed in rpm on the right of a panel of electrical rad/s (a person reads rpm)."""
+    if pole_pairs is None:
+        return
+    from pmsm.params import rpm
+
+    sec = ax.secondary_yaxis("right", functions=(lambda w: rpm(w, pole_pairs), lambda n: n * pole_pairs * np.pi / 30))
+    sec.set_ylabel("shaft [rpm]")
+
+
+def _dq(alpha: np.ndarray, beta: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """alpha-beta -> d-q at the angle ``theta``, over arrays (:func:`pmsm.transforms.park` is the scalar kernel)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return c * alpha + s * beta, -s * alpha + c * beta
+
+
+def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "", *, pole_pairs: float | None = None) -> None:
+    """Speed (true, estimated, requested; rpm beside rad/s given ``pole_pairs``), the wrapped theta error with
+    +-2 sigma, i_d and i_q (the true currents in the true rotor frame, the estimated ones in the estimated frame
+    the controller acts in), the load against the estimate of a load-aware filter (``T_L_hat`` finite), and the
+    inputs."""
     d = tr.data
     t = d["t"]
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, constrained_layout=True)
+    load = "T_L_hat" in d and bool(np.isfinite(d["T_L_hat"]).any())
+    n = 6 if load else 5
+    fig, ax = plt.subplots(n, 1, figsize=(8, 2.1 * n + 0.6), sharex=True, constrained_layout=True)
     ax[0].plot(t, d["omega"], label="true omega", lw=1.2)
     ax[0].plot(t, d["omega_hat"], label="estimated omega", lw=1.0, alpha=0.8)
     ax[0].plot(t, d["omega_bar"], color="k", ls="--", lw=0.8, label="requested")
-    ax[0].set_ylabel("omega [rad/s]")
+    ax[0].set_ylabel("omega [rad/s, electrical]")
+    _rpm_axis(ax[0], pole_pairs)
     ax[0].legend(loc="best", fontsize=8)
     _angle_error(ax[1], d, "C1", "theta error (wrapped), +-2 sigma band", alpha=0.25)
     ax[1].legend(loc="best", fontsize=8)
-    ax[2].plot(t, d["u_alpha"], lw=0.8, label="u_alpha")
-    ax[2].plot(t, d["u_beta"], lw=0.8, label="u_beta")
-    ax[2].set_ylabel("u [V]")
-    ax[2].set_xlabel("t [s]")
-    ax[2].legend(loc="best", fontsize=8)
+    true_dq = _dq(d["i_alpha"], d["i_beta"], d["theta"])
+    est_dq = _dq(d["i_alpha_hat"], d["i_beta_hat"], d["theta_hat"])
+    for k, name in enumerate(("i_d", "i_q")):
+        a = ax[2 + k]
+        a.plot(t, true_dq[k], lw=1.0, label=f"{name}, true currents in the true rotor frame")
+        a.plot(t, est_dq[k], lw=0.9, alpha=0.8, label=f"{name}, estimated currents in the estimated frame")
+        a.set_ylabel(f"{name} [A]")
+        a.legend(loc="best", fontsize=7)
+    if load:
+        a = ax[4]
+        sig = 2.0 * np.sqrt(np.clip(d["var_T_L"], 0.0, None)) if "var_T_L" in d else np.zeros_like(t)
+        a.fill_between(t, d["T_L_hat"] - sig, d["T_L_hat"] + sig, color="C1", alpha=0.25, label="+-2 sigma")
+        a.plot(t, d["T_L"], color="C0", lw=1.2, label="true load T_L")
+        a.plot(t, d["T_L_hat"], color="C1", lw=1.0, label="estimated load T_L_hat")
+        a.set_ylabel("T_L [N m]")
+        a.legend(loc="best", fontsize=7)
+    ax[-1].plot(t, d["u_alpha"], lw=0.8, label="u_alpha")
+    ax[-1].plot(t, d["u_beta"], lw=0.8, label="u_beta")
+    ax[-1].set_ylabel("u [V]")
+    ax[-1].set_xlabel("t [s]")
+    ax[-1].legend(loc="best", fontsize=8)
     _finish(fig, path, title)
 
 
@@ -130,9 +169,10 @@ def plot_belief_comparison(
     _finish(fig, path, title)
 
 
-def plot_replay(tr: Trajectory, path, title: str = "") -> None:
-    """A replayed run: true and estimated speed with the belief's +-2 sigma band, and the wrapped angle
-    error with its +-2 sigma band (how far the filter's own uncertainty covers its error)."""
+def plot_replay(tr: Trajectory, path, title: str = "", *, pole_pairs: float | None = None) -> None:
+    """A replayed run: true and estimated speed with the belief's +-2 sigma band (rpm beside rad/s given
+    ``pole_pairs``), and the wrapped angle error with its +-2 sigma band (how far the filter's own uncertainty
+    covers its error)."""
     d = tr.data
     t = d["t"]
     fig, ax = plt.subplots(2, 1, figsize=(7.5, 4.8), sharex=True, constrained_layout=True)
@@ -141,7 +181,8 @@ def plot_replay(tr: Trajectory, path, title: str = "") -> None:
     ax[0].plot(t, d["omega"], color="C0", lw=1.2, label="true omega")
     ax[0].plot(t, d["omega_hat"], color="C1", lw=1.0, label="estimated omega")
     ax[0].plot(tr.data["t"], tr.omega_bar, color="k", ls="--", lw=0.8, label="requested")
-    ax[0].set_ylabel("omega [rad/s]")
+    ax[0].set_ylabel("omega [rad/s, electrical]")
+    _rpm_axis(ax[0], pole_pairs)
     ax[0].legend(loc="best", fontsize=7)
     _angle_error(ax[1], d, "C1", "theta error (wrapped), +-2 sigma band", alpha=0.25)
     ax[1].legend(loc="best", fontsize=7)

@@ -152,6 +152,7 @@ def _replay(store, cell: dict, rows: dict):
 def render_report(folder: str | Path, *, replay: bool = True) -> str:
     """The HTML text of the report on the store at ``folder``."""
     from pmsm.analyses import ANALYSES
+    from pmsm.params import rpm
     from pmsm.plotting import plot_loss_distributions, plot_rates, plot_replay
     from pmsm.results import cell_record, paired_records
     from pmsm.store import Store
@@ -202,7 +203,7 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
             "rate [95% CI]",
         ]
         + (["lost lock", "rate [95% CI]"] if has_lock else [])
-        + ["diverged", "RMSE ω", "RMSE θ", "NEES"]
+        + ["diverged", "RMSE ω rad/s (rpm)", "RMSE θ", "NEES"]
     )
     body = []
     for c, r in zip(cells, records, strict=True):
@@ -224,7 +225,13 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
             k, n = _rate(rows[c["id"]], "lost_lock")
             llo, lhi = wilson_interval(k, n)
             line += [str(k), f"{100 * k / max(n, 1):.2f}% [{100 * llo:.2f}, {100 * lhi:.2f}]"]
-        line += [str(r["diverged"]), _g(r["rmse_omega"], 3), _g(r["rmse_theta"], 3), _g(r["nees_mean"], 3)]
+        shaft = _g(float(rpm(r["rmse_omega"], st["config"]["motor"]["p"])), 3)
+        line += [
+            str(r["diverged"]),
+            f"{_g(r['rmse_omega'], 3)} ({shaft})",
+            _g(r["rmse_theta"], 3),
+            _g(r["nees_mean"], 3),
+        ]
         body.append(line)
     parts.append("<h2>Aggregates</h2>")
     parts.append(
@@ -305,6 +312,7 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
     )
     if replay:
         parts.append("<h2>Worst run of each cell, replayed</h2>")
+        p = float(st["config"]["motor"]["p"])  # the drive's pole pairs: the shaft's rpm beside rad/s
         for c, r in zip(cells, records, strict=True):
             run, tr = _replay(store, c, rows[c["id"]])
             if tr is None:
@@ -313,7 +321,7 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
             title = f"{r['scenario']} {_label(r)}, run {run}, loss {tr.metrics['loss']:.4g}"
             parts.append(
                 _figure(
-                    _png(lambda buf, tr=tr, title=title: plot_replay(tr, buf, title=title)),
+                    _png(lambda buf, tr=tr, title=title: plot_replay(tr, buf, title=title, pole_pairs=p)),
                     title,
                     f"{title}: speed and wrapped angle error with the belief's ±2σ bands.",
                 )
