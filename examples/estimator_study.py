@@ -53,9 +53,12 @@ def _paths(root: Path, sc: str, est: str) -> tuple[Path, Path, Path]:
 
 
 def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    tmp.replace(path)
+    """``write(tmp)`` then ``tmp`` renamed over ``path`` (:func:`pmsm.io.atomic_path`: flushed, and a killed
+    writer's temporary removed by the next write)."""
+    from pmsm.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        write(tmp)
 
 
 def run_cell(root: Path, sc: str, est: str, runs: int) -> dict:
@@ -133,6 +136,8 @@ def efficiency_table(records: list[dict], estimators: list[str]) -> str:
 def plot_curves(root: Path, records: list[dict], estimators: list[str], path: Path) -> None:
     import matplotlib
 
+    from pmsm.plotting import save_figure
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -161,8 +166,7 @@ def plot_curves(root: Path, records: list[dict], estimators: list[str], path: Pa
             ax.grid(True, which="both", alpha=0.3)
     axes[0][-1].legend(fontsize=6, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)  # atomic: a failed write keeps the old figure
 
 
 def main() -> None:

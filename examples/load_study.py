@@ -224,6 +224,8 @@ def figure(path: Path) -> None:
     """Run 0 of load-step (seed 0) on ekf and on ekf-load: speed, load and angle error."""
     import matplotlib
 
+    from pmsm.plotting import save_figure
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -251,8 +253,7 @@ def figure(path: Path) -> None:
     fig.suptitle("load-step, PI, seed 0, run 0: the EKF without and with the load state")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)  # atomic: a failed write keeps the old figure
 
 
 # --- docs/load.md blocks -------------------------------------------------------------------------------------

@@ -82,6 +82,8 @@ def mpf_tuning(scale: float) -> list[dict]:
 
 def impoverishment(path: Path, big: int) -> dict:
     """The angle error of one run against each filter's own two-sigma band."""
+    from pmsm.plotting import save_figure
+
     cells = {
         "mpf, exact, 256 particles": ("mpf", {"theta_jitter": 0.0}),
         f"mpf, exact, {big:,} particles": ("mpf", {"theta_jitter": 0.0, "particles": big}),
@@ -109,7 +111,7 @@ def impoverishment(path: Path, big: int) -> dict:
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)  # atomic: a failed write keeps the old figure
     return out
 
 

@@ -105,6 +105,8 @@ def plot_loss(root: Path, scenarios: list[str], path: Path) -> None:
     """Per scenario and estimator (PI): median loss and the 5-95% range of the runs, log scale."""
     import matplotlib
 
+    from pmsm.plotting import save_figure
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import pyarrow.parquet as pq
@@ -124,8 +126,7 @@ def plot_loss(root: Path, scenarios: list[str], path: Path) -> None:
     ax.set_xlabel("loss per run (PI): median and 5-95% of the runs")
     ax.grid(True, which="both", axis="x", alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)  # atomic: a failed write keeps the old figure
 
 
 def render(root: Path) -> dict[str, str]:
