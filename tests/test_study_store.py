@@ -479,3 +479,27 @@ def test_status_refuses_a_truncated_chunk_as_study_run_does(tiny, tmp_path, caps
     f.write_text(TEXT)
     code, _, run_err = cli(capsys, "study", "run", str(f), "--out", str(root))
     assert code == 2 and run_err == err  # the same line: the same check
+
+
+def test_status_while_a_study_merges_a_cell_is_not_an_error(tiny, tmp_path, monkeypatch):
+    """`study status` reads the stored files while a study may be running into the store: chunks merged into the
+    cell's file between the listing and the reading are gone, which is no damage; status reads the new file."""
+    study, out, _ = tiny
+    cell = study.cells[0]
+    store = Store.create(tmp_path / "m", study)
+    full = rows(out / f"{cell.id}.parquet")
+    for lo, hi in study.chunks(cell):
+        store.write_chunk(cell.id, lo, hi, {k: v[lo:hi] for k, v in full.items()}, {"wall_s": 1.0})
+    read = Store._read
+    merged = []
+
+    def merge_first(self, cell_id, files):
+        if not merged and files[0][3]:  # the chunks were listed: the running study merges them now
+            merged.append(True)
+            store.finish_cell(cell.id, study.chunks(cell))
+        return read(self, cell_id, files)
+
+    monkeypatch.setattr(Store, "_read", merge_first)
+    first = store.status()[0]
+    store.close()
+    assert merged and (first["state"], first["runs_done"], first["compute_s"]) == ("done", 20, 3.0)

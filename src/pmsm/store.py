@@ -494,14 +494,20 @@ class Store:
         meta = {**metas[0], "wall_s": float(sum(m.get("wall_s", np.nan) for m in metas))}
         return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]), meta
 
+    def _files(self, cell_id: str, partial: bool) -> list[tuple[Path, int, int, bool]]:
+        """The files holding a cell's stored runs, as :meth:`_read` takes them: its final file once complete,
+        else (with ``partial``) its finished chunks in run order; none if nothing is stored."""
+        if self.is_complete(cell_id):
+            return [(self.cell_path(cell_id), 0, self.cell(cell_id)["runs"], False)]
+        if not partial:
+            return []
+        return [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
+
     def read_cell(self, cell_id: str, *, partial: bool = False) -> tuple[dict[str, np.ndarray], dict] | None:
         """A cell's per-run rows and its metadata (``wall_s``: the compute time that produced them, ...);
         with ``partial`` the finished chunks of an incomplete cell. ``None`` if nothing is there."""
-        if self.is_complete(cell_id):
-            files = [(self.cell_path(cell_id), 0, self.cell(cell_id)["runs"], False)]
-        elif partial and self.done_chunks(cell_id):
-            files = [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
-        else:
+        files = self._files(cell_id, partial)
+        if not files:
             return None
         t, meta = self._read(cell_id, files)
         return {k: t.column(k).to_numpy() for k in t.column_names}, meta
@@ -564,16 +570,7 @@ class Store:
         out = []
         chunk_runs = self.study["chunk_runs"]
         for c in self.cells():
-            done = set() if self.is_complete(c["id"]) else self.done_chunks(c["id"])
-            compute: float | None = None
-            if check:
-                got = self.read_cell(c["id"], partial=True)
-                n = 0 if got is None else len(next(iter(got[0].values())))
-                if got is not None and math.isfinite(got[1].get("wall_s", math.nan)):
-                    compute = float(got[1]["wall_s"])
-            else:
-                n = c["runs"] if self.is_complete(c["id"]) else sum(hi - lo for lo, hi in done)
-            state = "done" if self.is_complete(c["id"]) else ("partial" if done else "pending")
+            state, n, compute = self._stored(c, check)
             out.append(
                 {
                     "id": c["id"],
@@ -585,6 +582,26 @@ class Store:
                 }
             )
         return out
+
+    def _stored(self, cell: dict, check: bool) -> tuple[str, int, float | None]:
+        """A cell's state, runs stored and their compute time (see :meth:`status`).
+
+        A study running into the store may merge a cell's chunks into its final file between the listing and the
+        reading (the chunks are then gone): that is retried on the new listing, not reported as damage."""
+        for attempt in range(3):
+            files = self._files(cell["id"], partial=True)
+            state = "pending" if not files else ("partial" if files[0][3] else "done")
+            if not files or not check:
+                return state, sum(hi - lo for _, lo, hi, _ in files), None
+            try:
+                table, meta = self._read(cell["id"], files)
+            except ValueError:
+                if attempt < 2 and not all(f[0].exists() for f in files):
+                    continue
+                raise
+            wall = meta.get("wall_s", math.nan)
+            return state, table.num_rows, (float(wall) if math.isfinite(wall) else None)
+        raise AssertionError  # pragma: no cover - the last attempt returns or raises
 
 
 def compare_stores(a: Store, b: Store) -> dict[str, Any]:
