@@ -455,3 +455,12 @@ def test_resample_of_a_time_column_in_microseconds_is_refused_naming_the_unit(ca
     )
     assert "t looks like microseconds: convert it to seconds" in err
     assert not out.exists()
+
+
+def test_simulate_gives_the_speed_error_in_rpm_too(capsys, tmp_path):
+    import re
+
+    code, out, _ = run(capsys, "simulate", "--horizon", "0.05", "--out", str(tmp_path / "r.csv"))
+    m = re.search(r"RMSE omega (\S+) rad/s \((\S+) rpm\)", out)
+    assert code == 0 and m, out
+    assert float(m.group(2)) == pytest.approx(float(m.group(1)) / 4 * 60 / (2 * np.pi), rel=5e-3)  # p = 4, 3 digits

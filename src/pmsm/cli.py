@@ -527,6 +527,7 @@ def simulate_cmd(
     options = _lq_options([controller], {"v": v, "h": h, "lam": lam}, cfg)[controller]
     eoptions = _estimator_options([estimator], eopt, cfg)[estimator]
     from pmsm.io import write_table
+    from pmsm.params import rpm
     from pmsm.simulation import simulate
 
     tr = simulate(
@@ -539,7 +540,8 @@ def simulate_cmd(
     typer.echo(
         f"{scenario} {controller}/{estimator} seed {seed} run {run}: loss {m['loss']:.4g} "
         f"(speed {m['speed_loss']:.4g}, input energy {m['input_energy']:.4g}), "
-        f"RMSE omega {m['rmse_omega']:.3g}, RMSE theta {m['rmse_theta']:.3g}, "
+        f"RMSE omega {m['rmse_omega']:.3g} rad/s ({float(rpm(m['rmse_omega'], cfg.motor.p)):.3g} rpm), "
+        f"RMSE theta {m['rmse_theta']:.3g} rad, "
         f"wrong direction {'yes' if m['wrong_direction'] else 'no'}, diverged {'yes' if m['diverged'] else 'no'}"
     )
     typer.echo(f"wrote {out}")
