@@ -136,6 +136,9 @@ def test_status_reports_cells_runs_and_provenance(tiny, tmp_path, capsys):
     code, text, _ = cli(capsys, "study", "status", str(tmp_path / "p"), "--json")
     info = json.loads(text)
     assert (info["done"], info["partial"], info["pending"], info["runs_done"]) == (0, 1, 3, 7)
+    assert (info["wall_s"], info["wall_s_unknown"], info["compute_s"]) == (None, 0, 1.0)
+    code, text, _ = cli(capsys, "study", "status", str(tmp_path / "p"))
+    assert "wall time: none (no invocation recorded)" in text and "compute time of the 7 stored runs: 1.0 s" in text
 
 
 def test_open_study_and_netcdf_export(tiny, tmp_path, capsys):

@@ -151,7 +151,9 @@ def status_cmd(
     )
     typer.echo(f"  runs:  {runs_done} of {runs} ({100 * runs_done / runs:.1f}%)")
     killed = f"{unknown} invocation(s) killed before recording their time"
-    if wall is None:
+    if not invs:
+        typer.echo(f"  wall time: none (no invocation recorded); created {m['created']}")
+    elif wall is None:
         typer.echo(f"  wall time: unknown ({killed}); created {m['created']}")
     else:
         more = f", and unknown for {killed}" if unknown else ""
