@@ -138,7 +138,7 @@ def test_status_reports_cells_runs_and_provenance(tiny, tmp_path, capsys):
     assert (info["done"], info["partial"], info["pending"], info["runs_done"]) == (0, 1, 3, 7)
     assert (info["wall_s"], info["wall_s_unknown"], info["compute_s"]) == (None, 0, 1.0)
     code, text, _ = cli(capsys, "study", "status", str(tmp_path / "p"))
-    assert "wall time: none (no invocation recorded)" in text and "compute time of the 7 stored runs: 1.0 s" in text
+    assert "wall time: none (no invocation recorded)" in text and "compute time of the 7 stored runs: 1 s" in text
 
 
 def test_open_study_and_netcdf_export(tiny, tmp_path, capsys):
@@ -452,7 +452,7 @@ def test_status_after_kill_9_says_the_wall_time_is_unknown_and_gives_the_stored_
     code, text, _ = cli(capsys, "study", "status", str(tmp_path / "k"))
     assert code == 0, text
     assert "wall time: unknown (1 invocation(s) killed before recording their time)" in text
-    assert "compute time of the 14 stored runs: 3.8 s" in text and "0.0 s" not in text
+    assert "compute time of the 14 stored runs: 3.75 s" in text and "0.0 s" not in text
     assert "killed (no end time)" in text
     info = json.loads(cli(capsys, "study", "status", str(tmp_path / "k"), "--json")[1])
     assert (info["wall_s"], info["wall_s_unknown"], info["compute_s"]) == (None, 1, 3.75)

@@ -159,7 +159,7 @@ def status_cmd(
         more = f", and unknown for {killed}" if unknown else ""
         typer.echo(f"  wall time: {wall:.1f} s over {len(invs) - unknown} invocation(s){more}; created {m['created']}")
     if info["compute_s"] is not None:
-        typer.echo(f"  compute time of the {runs_done} stored runs: {info['compute_s']:.1f} s")
+        typer.echo(f"  compute time of the {runs_done} stored runs: {info['compute_s']:.3g} s")
 
     def outcome(i: dict) -> str:
         if i["ended"]:
