@@ -241,8 +241,9 @@ def test_estimate_refuses_another_time_step_and_resamples_when_asked(capsys, tmp
     ms = tmp_path / "ms.csv"
     write_table(ms, {"t": d["t"] * 1e3, **plain})
     code, _, err = run(capsys, "estimate", str(ms), "--out", str(tmp_path / "x.csv"))
-    assert code == 2 and "t advances by 125 ms per row (median), but the drive samples every 125 us" in err
-    assert "t looks like milliseconds" in err
+    assert code == 2 and "t advances by 0.125 per row (median), which in seconds is 1000 times the drive's dt" in err
+    assert "t looks like milliseconds; convert it to seconds (divide t by 1000: the drive's dt)" in err
+    assert "--resample" not in err  # it would make 1000 rows of each
     half = tmp_path / "half.csv"  # every other sample: 250 us apart
     write_table(half, {"t": d["t"][::2], **{k: v[::2] for k, v in plain.items()}})
     code, _, err = run(capsys, "estimate", str(half), "--out", str(tmp_path / "x.csv"))
@@ -325,11 +326,14 @@ def test_estimator_options_reach_the_estimators(capsys, tmp_path, monkeypatch):
 def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
     """Memory that a command would need is refused before the work, naming what to change; memory that runs
     out regardless is one line naming the command's own options."""
-    span = tmp_path / "span.csv"
-    span.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n0,0.1,0.1,1,1\n1e6,0.1,0.1,1,1\n")
+    span = tmp_path / "span.csv"  # 200 rows 10 ms apart: resampled, 16,000 rows (80 per row, within bounds)
+    rows = "".join(f"{k * 0.01:.2f},0.1,0.1,1,1\n" for k in range(200))
+    span.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n" + rows)
+    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 10**6)
     code, _, err = run(capsys, "estimate", str(span), "--resample", "--out", str(tmp_path / "e.csv"))
-    assert code == 2 and "resampling" in err and "8000000001 samples needs about" in err and err.count("\n") == 1
+    assert code == 2 and "resampling" in err and "15921 samples needs about" in err and err.count("\n") == 1
     assert not (tmp_path / "e.csv").exists()
+    monkeypatch.undo()
     code, _, err = run(capsys, "bench", "--batch-runs", "2", "--steps", "99999999999999", "--controllers", "")
     assert code == 2 and "--steps must be from 4 to 10000000" in err
 
@@ -371,3 +375,92 @@ def test_compare_names_its_options_not_study_file_keys(capsys, tmp_path):
     f.write_text((resources.files("pmsm") / "scenario_library" / "seed-ptheta-1.toml").read_text())
     code, _, err = run(capsys, "compare", "--scenario", f"seed-ptheta-1,{f}", "--runs", "2", "--horizon", "0.01")
     assert (code, err) == (2, "error: --scenario: scenario 'seed-ptheta-1' appears twice\n")
+
+
+def test_a_full_disk_is_one_line_naming_the_file_and_the_mend(capsys, tmp_path, monkeypatch):
+    """`No space left on device` alone names no file; the line names the output and what to do, and the earlier
+    file of that name is kept whole."""
+    import errno
+
+    import pmsm.io as pio
+
+    n = 50
+    rng = np.random.default_rng(0)
+    rec = tmp_path / "rec.csv"
+    write_table(rec, {"t": np.arange(n) * 125e-6, **{c: rng.standard_normal(n) * 0.01 for c in
+                                                     ("i_alpha", "i_beta", "u_alpha", "u_beta")}})  # fmt: skip
+    out = tmp_path / "est.csv"
+    out.write_text("an earlier result\n")
+
+    def full(path, cols):
+        path.write_text("t,i_al")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pio, "_write_csv", full)
+    code, stdout, err = run(capsys, "estimate", str(rec), "--out", str(out))
+    assert code == 2 and stdout == ""
+    mend = "free space on that disk (or raise the quota), or write to another place"
+    assert err == f"error: cannot write {out} (No space left on device); {mend}\n"
+    assert out.read_text() == "an earlier result\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "rec.csv"]
+
+
+def test_scenarios_format_is_a_valid_scenario_and_the_text_readme_shows(capsys):
+    """An unknown key in a scenario file points at `pmsm scenarios --format`: it must print the format (README
+    shows the same text), and `pmsm scenarios --help` must say where the format is."""
+    from pathlib import Path
+
+    from pmsm.scenarios import FORMAT, parse_scenario
+
+    code, out, _ = run(capsys, "scenarios", "--format")
+    assert code == 0 and out == FORMAT
+    sc = parse_scenario(out)
+    assert sc.name == "load-step" and sc.truth.plant == "euler-ab"
+    for key in ("[prior]", "[reference]", "[load]", "[truth]", "[truth.inverter]", "[truth.sensor]", "horizon_s"):
+        assert key in out, key
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert f"```toml\n{FORMAT}```" in readme
+    code, out, _ = run(capsys, "scenarios", "--help")
+    assert code == 0 and "pmsm scenarios --format" in out and "README.md" in out
+
+
+def test_the_closing_hint_quotes_a_path_with_spaces(capsys, tmp_path):
+    """The command it prints can be pasted: a folder with a space in its name is quoted."""
+    import shlex
+
+    study = tmp_path / "s.toml"
+    study.write_text('scenarios = ["seed-ptheta-1"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\nruns = 2\n'
+                     "horizon_s = 0.01\n")  # fmt: skip
+    out_dir = str(tmp_path / "my results")
+    code, out, err = run(capsys, "study", "run", str(study), "--out", out_dir)
+    assert code == 0, err
+    hint = out.split("`")[1]
+    assert hint == f"pmsm report {shlex.quote(out_dir)} --out report.html" and shlex.split(hint)[2] == out_dir
+
+
+def test_resample_of_a_time_column_in_microseconds_is_refused_naming_the_unit(capsys, tmp_path):
+    """8 rows with t in microseconds: the advice was --resample, which then wrote 7,000,001 rows (437 MB) with
+    exit 0. The advice names the unit; --resample refuses a blow-up of the row count, naming the numbers."""
+    rec = tmp_path / "us.csv"
+    rec.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n" + "".join(f"{125 * k},0.1,0.1,1,1\n" for k in range(8)))
+    out = tmp_path / "e.csv"
+    code, _, err = run(capsys, "estimate", str(rec), "--out", str(out))
+    assert code == 2 and err.count("\n") == 1
+    assert "t looks like microseconds; convert it to seconds (divide t by 1e+06: the drive's dt)" in err
+    assert "--resample" not in err
+    code, _, err = run(capsys, "estimate", str(rec), "--resample", "--out", str(out))
+    assert code == 2 and err.count("\n") == 1
+    assert (
+        f"{rec}: --resample onto dt = 125 us would make 7,000,001 rows from 8 (875,000 per row, more than 100)" in err
+    )
+    assert "t looks like microseconds: convert it to seconds" in err
+    assert not out.exists()
+
+
+def test_simulate_gives_the_speed_error_in_rpm_too(capsys, tmp_path):
+    import re
+
+    code, out, _ = run(capsys, "simulate", "--horizon", "0.05", "--out", str(tmp_path / "r.csv"))
+    m = re.search(r"RMSE omega (\S+) rad/s \((\S+) rpm\)", out)
+    assert code == 0 and m, out
+    assert float(m.group(2)) == pytest.approx(float(m.group(1)) / 4 * 60 / (2 * np.pi), rel=5e-3)  # p = 4, 3 digits

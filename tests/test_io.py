@@ -641,10 +641,15 @@ def test_time_step_check() -> None:
     with pytest.raises(RecordedDataError, match=r"t advances by 1 ms per row \(median\), but the drive samples every "
                        r"125 us \(motor.dt\); pass --resample"):  # fmt: skip
         check_time_step(_rec(np.arange(10) * 1e-3), 125e-6, name="r.csv")
-    with pytest.raises(RecordedDataError, match="t looks like milliseconds: convert it to seconds"):
+    with pytest.raises(RecordedDataError, match=r"t looks like milliseconds; convert it to seconds \(divide t by "
+                       r"1000: the drive's dt\)$"):  # fmt: skip
         check_time_step(_rec(np.arange(10) * 0.125), 125e-6)
-    with pytest.raises(RecordedDataError, match="t looks like microseconds"):
+    with pytest.raises(RecordedDataError, match=r"t looks like microseconds; .* by 1e\+06: the drive's dt\)$"):
         check_time_step(_rec(np.arange(10) * 125.0), 125e-6)
+    with pytest.raises(RecordedDataError, match=r"milliseconds; .* by 1000: 100 us, then --resample onto dt\)$"):
+        check_time_step(_rec(np.arange(10) * 0.1), 125e-6)  # 10 kHz written in ms: seconds first, then resample
+    with pytest.raises(RecordedDataError, match="pass --resample"):  # 1 kHz in seconds: no unit to blame
+        check_time_step(_rec(np.arange(10) * 1e-3), 125e-6)
     gap = np.arange(10) * 125e-6
     gap[6:] += 125e-6
     with pytest.raises(RecordedDataError, match=r"not evenly spaced: t advances by 250 us at data row 7") as e:
@@ -667,6 +672,10 @@ def test_resample_holds_voltages_and_interpolates_currents() -> None:
     np.testing.assert_array_equal(r.u[:4], [[1, -1], [1, -1], [3, -3], [3, -3]])  # u_k applied from t_k to t_k+1
     assert np.isnan(r.u[4]).all() and r.measured == ("y_alpha", "y_beta")
     assert len(resample(rec, 0.3)) == 14  # 0, 0.3, ..., 3.9
+    assert len(resample(rec, 4 / 299)) == 300  # 100 rows per recorded row: the most
+    with pytest.raises(RecordedDataError, match=r"would make 301 rows from 3 \(100.3 per row, more than 100\); a "
+                       r"recording sampled every 2 s is too sparse"):  # fmt: skip
+        resample(rec, 4 / 300)
     with pytest.raises(ValueError, match="dt must be a positive number"):
         resample(rec, 0.0)
 
@@ -680,3 +689,98 @@ def test_read_memory_estimates_the_row_count(tmp_path: Path) -> None:
     assert 0.8 * 2000 * per_row < read_memory(tmp_path / "r.csv") < 1.2 * 2000 * per_row
     assert read_memory(tmp_path / "r.parquet") == 2000 * 5 * 8 * 3
     assert read_memory(tmp_path / "missing.csv") == 0 and read_memory(tmp_path) == 0
+
+
+# ------------------------------------------------------------------------------------------------------- atomic writes
+
+
+def test_a_full_disk_names_the_file_and_the_mend_and_keeps_the_old_file(tmp_path: Path, monkeypatch) -> None:
+    """A write the system refuses (ENOSPC) is one line naming the file being written, not its temporary, and what
+    to do; pyarrow's own text ("Error writing bytes to file. Detail: [errno 28] ...") names neither."""
+    import errno
+
+    import pmsm.io as pio
+
+    for ext in (".csv", ".parquet"):
+        p = tmp_path / f"x{ext}"
+        write_table(p, _cols(5))
+        before = p.read_bytes()
+
+        def full(*args, **kwargs):
+            raise OSError(errno.ENOSPC, "Error writing bytes to file. Detail: [errno 28] No space left on device")
+
+        with monkeypatch.context() as m:
+            m.setattr(pio, "_write_csv", full)
+            m.setattr(pio.pq, "write_table", full)
+            with pytest.raises(pio.WriteError) as e:
+                write_table(p, _cols(9))
+        msg = str(e.value)
+        assert msg.startswith(f"cannot write {p} (No space left on device); free space"), msg
+        assert ".tmp" not in msg
+        assert p.read_bytes() == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["x.csv", "x.parquet"]
+
+
+def test_a_write_error_of_pyarrow_without_errno_attribute_is_recognised(tmp_path: Path, monkeypatch) -> None:
+    import pmsm.io as pio
+
+    def full(*args, **kwargs):
+        raise pa.ArrowIOError("Error writing bytes to file. Detail: [errno 28] No space left on device")
+
+    monkeypatch.setattr(pio.pq, "write_table", full)
+    with pytest.raises(pio.WriteError, match=r"x.parquet \(No space left on device\); free space"):
+        write_table(tmp_path / "x.parquet", _cols(3))
+
+
+def _temp_of(pid: int, name: str = "run.csv") -> str:
+    from pmsm.io import _host_tag
+
+    return f".{name}.{_host_tag()}-{pid}.0123456789ab.tmp"
+
+
+def test_a_killed_writers_temporary_is_removed_by_the_next_write_into_its_folder(tmp_path: Path) -> None:
+    """kill -9 in the middle of a write leaves the hidden temporary (it can be hundreds of MB); the next atomic
+    write into that folder, of any file, removes it, and keeps a running writer's and anything not ours."""
+    code = textwrap.dedent(
+        f"""
+        import sys, time
+        from pathlib import Path
+        from pmsm.io import atomic_path
+        with atomic_path(Path({str(tmp_path / "run.csv")!r})) as tmp:
+            tmp.write_bytes(b"x" * 100000)
+            print(tmp.name, flush=True)
+            time.sleep(120)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        left = tmp_path / proc.stdout.readline().strip()  # type: ignore[union-attr]
+        assert left.is_file() and left.name.startswith(".run.csv.")
+    finally:
+        proc.kill()  # SIGKILL: no cleanup runs
+        proc.wait(timeout=30)
+        proc.stdout.close()  # type: ignore[union-attr]
+    assert left.is_file()  # what the tester found: nothing removes it ...
+    running = tmp_path / _temp_of(os.getppid(), "other.parquet")  # a writer that is still alive
+    running.write_bytes(b"in progress")
+    foreign = tmp_path / ".notes.txt.abc.tmp"  # not our pattern
+    foreign.write_bytes(b"someone else's")
+    write_table(tmp_path / "unrelated.csv", _cols(3))  # ... until a write into its folder
+    assert not left.exists()
+    assert running.exists() and foreign.exists()
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted([running.name, foreign.name, "unrelated.csv"])
+
+
+def test_only_this_hosts_temporaries_are_judged_by_their_pid(tmp_path: Path) -> None:
+    from pmsm.io import remove_stale_temporaries
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait(timeout=30)
+    mine = tmp_path / _temp_of(dead.pid)
+    other_host = tmp_path / f".run.csv.ffffffff-{dead.pid}.0123456789ab.tmp"
+    if other_host.name == mine.name:  # pragma: no cover - this host's tag is ffffffff
+        other_host = tmp_path / f".run.csv.00000000-{dead.pid}.0123456789ab.tmp"
+    mine.write_bytes(b"a")
+    other_host.write_bytes(b"b")
+    assert remove_stale_temporaries(tmp_path) == [mine]
+    assert other_host.exists()

@@ -26,6 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 __all__ = [
+    "MAX_RESAMPLE_FACTOR",
     "READ_FORMATS",
     "REQUIRED_COLUMNS",
     "RESAMPLE_ROW_BYTES",
@@ -33,13 +34,16 @@ __all__ = [
     "ParquetSink",
     "Recorded",
     "RecordedDataError",
+    "WriteError",
     "atomic_path",
     "check_time_step",
     "read_memory",
     "read_recorded",
     "recover_parts",
+    "remove_stale_temporaries",
     "resample",
     "resampled_rows",
+    "write_error",
     "write_table",
 ]
 
@@ -511,24 +515,71 @@ def check_time_step(rec: Recorded, dt: float, *, name: str = "recording", rtol: 
             column="t",
             row=k + 2,
         )
-    ratio = med / dt
-    unit = ""
-    for factor, what in ((1e3, "milliseconds"), (1e6, "microseconds")):
-        if abs(ratio / factor - 1) < 1e-3:
-            unit = f" (t looks like {what}: convert it to seconds)"
+    unit = _time_unit(med, dt)
+    if unit is not None:  # --resample would interpolate a few rows onto millions: no help, and a huge file
+        what, factor, after = unit
+        match = "the drive's dt" if abs(after - dt) <= rtol * dt else f"{_duration(after)}, then --resample onto dt"
+        raise RecordedDataError(
+            f"{name}: t advances by {med:.6g} per row (median), which in seconds is {factor:g} times the drive's dt "
+            f"of {_duration(dt)}: t looks like {what}; convert it to seconds (divide t by {factor:g}: {match})",
+            path=name,
+            column="t",
+        )
     raise RecordedDataError(
         f"{name}: t advances by {_duration(med)} per row (median), but the drive samples every {_duration(dt)} "
-        f"(motor.dt){unit}; pass --resample to interpolate onto dt, or set motor.dt to {med:.6g} in --config",
+        f"(motor.dt); pass --resample to interpolate onto dt, or set motor.dt to {med:.6g} in --config",
         path=name,
         column="t",
     )
 
 
-def resampled_rows(rec: Recorded, dt: float) -> int:
-    """Rows of :func:`resample`'s grid, computed without building it (to check its memory first)."""
+#: Time units a recording's ``t`` may have been written in by mistake (the factor to seconds).
+_UNITS = (("microseconds", 1e6), ("milliseconds", 1e3))
+
+
+def _time_unit(step: float, dt: float) -> tuple[str, float, float] | None:
+    """``(unit, factor, step in seconds)`` if a spacing of ``step`` "seconds" is far too long for ``dt`` but right,
+    within a factor of 4, once read in that unit (``t`` in ms or us); None otherwise."""
+    if not (np.isfinite(step) and step > 0) or step < 100 * dt:
+        return None
+    best = min(_UNITS, key=lambda u: abs(np.log(step / u[1] / dt)))
+    after = step / best[1]
+    return (best[0], best[1], after) if 0.25 <= after / dt <= 4 else None
+
+
+#: The most rows :func:`resample` makes per row of the recording: interpolating further invents the data (and
+#: a time column in the wrong unit makes millions of rows from a few).
+MAX_RESAMPLE_FACTOR = 100
+
+
+def _per_row(r: float) -> str:
+    return f"{r:,.0f}" if r >= 1000 else f"{r:.1f}"
+
+
+def resampled_rows(rec: Recorded, dt: float, *, name: str = "recording") -> int:
+    """Rows of :func:`resample`'s grid, computed without building it (to check its memory first).
+
+    Refused (``RecordedDataError``, one line with the numbers) when the grid would have more than
+    :data:`MAX_RESAMPLE_FACTOR` rows per recorded row: the filter would run on interpolated values, not on data,
+    and the usual cause is a time column in milliseconds or microseconds (8 rows became 7,000,001, 437 MB)."""
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-    return int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
+    n = int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
+    if n > MAX_RESAMPLE_FACTOR * len(rec):
+        med = float(np.median(np.diff(rec.t)))
+        unit = _time_unit(med, dt)
+        why = (
+            f"t looks like {unit[0]}: convert it to seconds (divide t by {unit[1]:g})"
+            if unit is not None
+            else f"a recording sampled every {_duration(med)} is too sparse for the drive's dt; record faster"
+        )
+        raise RecordedDataError(
+            f"{name}: --resample onto dt = {_duration(dt)} would make {n:,} rows from {len(rec):,} "
+            f"({_per_row(n / len(rec))} per row, more than {MAX_RESAMPLE_FACTOR}); {why}",
+            path=name,
+            column="t",
+        )
+    return n
 
 
 #: Bytes per row that :func:`resample` holds at its peak: the grid, the currents, the voltages, the indices.
@@ -585,13 +636,105 @@ def read_memory(path: str | os.PathLike[str]) -> int:
 # writing
 
 
+#: A temporary of :func:`_atomic`: ``.<name>.<host tag>-<pid>.<12 hex>.tmp`` beside the file it will become.
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<host>[0-9a-f]{8})-(?P<pid>\d+)\.[0-9a-f]{12}\.tmp$")
+
+
+def _host_tag() -> str:
+    """8 hex digits of this machine's name: a process id is only meaningful on the machine that issued it (a folder
+    may be shared over the network), so only temporaries of this host are judged by their pid."""
+    import hashlib
+    import socket
+
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # it exists (another user's), or cannot be asked: keep its file
+    return True
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries that :func:`atomic_path` left in ``folder`` when its writer was killed
+    (``kill -9``, a power cut), and return them.
+
+    Only files of :func:`atomic_path`'s own name pattern, written on this host by a process that no longer exists,
+    are removed: a temporary whose writer still runs (another command writing into the same folder) is its
+    writer's to finish, and anything else in the folder (a user's file, another program's temporary) is not ours.
+    Called by every atomic write, so the next command that writes into a folder clears what a killed one left
+    there; a file of a killed writer can be hundreds of MB and is hidden (its name starts with a dot).
+    """
+    removed: list[Path] = []
+    host = _host_tag()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        m = _TEMP.match(entry.name)
+        if m is None or m.group("host") != host or int(m.group("pid")) == os.getpid() or _alive(int(m.group("pid"))):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(entry.path)
+            removed.append(Path(entry.path))
+    return removed
+
+
+class WriteError(OSError):
+    """A file that could not be written: one line naming the file, what the system said and the mend
+    (``errno`` is the system's; ``str()`` is the line alone, without ``[Errno N]``)."""
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
+def write_error(path: str | os.PathLike[str], exc: BaseException) -> WriteError:
+    """``exc`` (an ``OSError`` or pyarrow's error from writing ``path``) as a :class:`WriteError` whose one line
+    names ``path`` (not its temporary), the reason and what to do; errors of a full disk or a read-only folder
+    otherwise name no file at all (``No space left on device``) or pyarrow's internals."""
+    from pmsm.paths import write_mend
+
+    err = getattr(exc, "errno", None)
+    if not isinstance(err, int):  # pyarrow's text: "... Detail: [errno 28] No space left on device"
+        found = re.search(r"errno (\d+)", str(exc))
+        err = int(found.group(1)) if found else None
+    reason = os.strerror(err) if err else (_one_line(str(exc)) or type(exc).__name__)
+    if len(reason) > 160:
+        reason = reason[:157] + "..."
+    return WriteError(err or 0, f"cannot write {path} ({reason}); {write_mend(err)}")
+
+
+def _write_failure(e: BaseException) -> bool:
+    """Whether ``e`` is the system refusing a write (an errno), not a bug or a damaged input read on the way."""
+    if isinstance(e, WriteError):
+        return False
+    if isinstance(e, OSError) and e.errno is not None:
+        return True
+    return isinstance(e, OSError | pa.ArrowException) and "errno" in str(e)  # pyarrow's: "... [errno 28] ..."
+
+
 @contextlib.contextmanager
 def _atomic(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path``, on any failure it is removed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for a plain open
-    os.close(fd)
+    """Yield a temporary path beside ``path``; on success it replaces ``path``, on any failure it is removed.
+
+    The temporary's name carries this host and process (:data:`_TEMP`), so that a later write into the folder can
+    tell a killed writer's leftover from a running writer's file (:func:`remove_stale_temporaries`, called here).
+    An ``OSError`` (or pyarrow's error) of the write becomes a :class:`WriteError` naming ``path``.
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(path.parent)
+        tmp = path.with_name(f".{path.name}.{_host_tag()}-{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for a plain open
+        os.close(fd)
+    except OSError as e:
+        raise write_error(path, e) from None
     try:
         yield tmp
         fd = os.open(tmp, os.O_RDONLY)
@@ -600,9 +743,11 @@ def _atomic(path: Path) -> Iterator[Path]:
         finally:
             os.close(fd)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if _write_failure(e):
+            raise write_error(path, e) from None
         raise
     with contextlib.suppress(OSError, AttributeError):  # make the rename durable where the OS allows
         dfd = os.open(path.parent, os.O_RDONLY)

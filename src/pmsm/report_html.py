@@ -77,10 +77,46 @@ def _rate(rows: dict, name: str) -> tuple[int, int] | None:
     return int(np.sum(rows[name][ok] != 0)), int(ok.sum())
 
 
+def _scenario_that_ran(src: dict, name: str, root: Path):
+    """The scenario a study ran, as its manifest's ``study.scenarios[name]`` (``src``) records it.
+
+    A scenario file's text is kept in the store (checked against its ``sha256``, which the study's hash counts),
+    so a moved or copied store replays what ran wherever the file now lies, and an edit of the file since does
+    not change the replay. A store written before the text was kept has only the file's absolute path: the file
+    there must still have the content that ran (its ``sha256``), or the replay is refused, with the mend."""
+    from pmsm.scenarios import get_scenario, parse_scenario
+
+    path, text = src.get("path"), src.get("text")
+    if path is None:  # a library scenario, by name (its replayed loss is checked against the stored one)
+        return get_scenario(src["given"])
+    mend = (
+        "restore it, or resume the study with `pmsm study run` (which keeps a copy in the store), or pass --no-replay"
+    )
+    if text is not None:
+        if hashlib.sha256(text.encode("utf-8")).hexdigest() != src["sha256"]:
+            raise ValueError(
+                f"cannot replay the worst runs: {root}/manifest.json: its copy of scenario file {src['given']} does "
+                "not match the sha256 the study ran with (was it edited?); rerun the study or pass --no-replay"
+            )
+        return parse_scenario(text, f"{root}/manifest.json's copy of scenario file {src['given']}")
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise ValueError(
+            f"cannot replay the worst runs: scenario file {path} (that the study ran, for {name!r}) is unreadable "
+            f"({e.strerror}), and this store keeps no copy of it; {mend}"
+        ) from None
+    if hashlib.sha256(data).hexdigest() != src["sha256"]:
+        raise ValueError(
+            f"cannot replay the worst runs: scenario file {path} changed since the study ran, and this store keeps "
+            f"no copy of it; {mend}"
+        )
+    return get_scenario(path)
+
+
 def _replay(store, cell: dict, rows: dict):
     """Simulate the cell's worst non-diverged run (largest loss) again, with its trajectory."""
     from pmsm.params import DriveConfig
-    from pmsm.scenarios import get_scenario
     from pmsm.simulation import simulate
 
     ok = np.flatnonzero(rows["diverged"] == 0)
@@ -89,19 +125,7 @@ def _replay(store, cell: dict, rows: dict):
     k = ok[np.argmax(rows["loss"][ok])]
     run = int(rows["run"][k])
     st = store.study
-    src = st["scenarios"][cell["scenario"]]
-    path = src.get("path")
-    if path is not None:  # a scenario file: replay only the file the study ran
-        mend = "restore it or pass --no-replay"
-        try:
-            data = Path(path).read_bytes()
-        except OSError as e:
-            raise ValueError(
-                f"cannot replay the worst runs: scenario file {path} is unreadable ({e.strerror}); {mend}"
-            ) from None
-        if src.get("sha256") and hashlib.sha256(data).hexdigest() != src["sha256"]:
-            raise ValueError(f"cannot replay the worst runs: scenario file {path} changed since the study ran; {mend}")
-    sc = get_scenario(path or src["given"])
+    sc = _scenario_that_ran(st["scenarios"][cell["scenario"]], cell["scenario"], store.root)
     extra = {} if cell["plant"] is None else {"plant": cell["plant"]}
     tr = simulate(
         sc,
@@ -128,6 +152,7 @@ def _replay(store, cell: dict, rows: dict):
 def render_report(folder: str | Path, *, replay: bool = True) -> str:
     """The HTML text of the report on the store at ``folder``."""
     from pmsm.analyses import ANALYSES
+    from pmsm.params import rpm
     from pmsm.plotting import plot_loss_distributions, plot_rates, plot_replay
     from pmsm.results import cell_record, paired_records
     from pmsm.store import Store
@@ -178,7 +203,7 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
             "rate [95% CI]",
         ]
         + (["lost lock", "rate [95% CI]"] if has_lock else [])
-        + ["diverged", "RMSE ω", "RMSE θ", "NEES"]
+        + ["diverged", "RMSE ω rad/s (rpm)", "RMSE θ", "NEES"]
     )
     body = []
     for c, r in zip(cells, records, strict=True):
@@ -200,7 +225,13 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
             k, n = _rate(rows[c["id"]], "lost_lock")
             llo, lhi = wilson_interval(k, n)
             line += [str(k), f"{100 * k / max(n, 1):.2f}% [{100 * llo:.2f}, {100 * lhi:.2f}]"]
-        line += [str(r["diverged"]), _g(r["rmse_omega"], 3), _g(r["rmse_theta"], 3), _g(r["nees_mean"], 3)]
+        shaft = _g(float(rpm(r["rmse_omega"], st["config"]["motor"]["p"])), 3)
+        line += [
+            str(r["diverged"]),
+            f"{_g(r['rmse_omega'], 3)} ({shaft})",
+            _g(r["rmse_theta"], 3),
+            _g(r["nees_mean"], 3),
+        ]
         body.append(line)
     parts.append("<h2>Aggregates</h2>")
     parts.append(
@@ -281,6 +312,7 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
     )
     if replay:
         parts.append("<h2>Worst run of each cell, replayed</h2>")
+        p = float(st["config"]["motor"]["p"])  # the drive's pole pairs: the shaft's rpm beside rad/s
         for c, r in zip(cells, records, strict=True):
             run, tr = _replay(store, c, rows[c["id"]])
             if tr is None:
@@ -289,7 +321,7 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
             title = f"{r['scenario']} {_label(r)}, run {run}, loss {tr.metrics['loss']:.4g}"
             parts.append(
                 _figure(
-                    _png(lambda buf, tr=tr, title=title: plot_replay(tr, buf, title=title)),
+                    _png(lambda buf, tr=tr, title=title: plot_replay(tr, buf, title=title, pole_pairs=p)),
                     title,
                     f"{title}: speed and wrapped angle error with the belief's ±2σ bands.",
                 )

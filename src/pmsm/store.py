@@ -26,6 +26,7 @@ import contextlib
 import datetime as _dt
 import fcntl
 import json
+import math
 import os
 import re
 import shutil
@@ -126,6 +127,7 @@ class _ScenarioSourceShape(_Shape):
     given: str
     path: str | None = None
     sha256: str | None = None
+    text: str | None = None
 
 
 class _StudyShape(_Shape):
@@ -307,6 +309,10 @@ class Store:
                 "completed": None,
                 "invocations": [],
             }
+        else:
+            # the same study resumed: where its scenario files lie now, and their text (a store written before the
+            # text was kept gets it here, so that its report can replay them wherever the files go)
+            m["study"]["scenarios"] = study.canonical()["scenarios"]
         store.manifest = m
         store.save_manifest()  # before any result: a folder with results always has its manifest
         store._clean_temporaries()
@@ -488,14 +494,20 @@ class Store:
         meta = {**metas[0], "wall_s": float(sum(m.get("wall_s", np.nan) for m in metas))}
         return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]), meta
 
+    def _files(self, cell_id: str, partial: bool) -> list[tuple[Path, int, int, bool]]:
+        """The files holding a cell's stored runs, as :meth:`_read` takes them: its final file once complete,
+        else (with ``partial``) its finished chunks in run order; none if nothing is stored."""
+        if self.is_complete(cell_id):
+            return [(self.cell_path(cell_id), 0, self.cell(cell_id)["runs"], False)]
+        if not partial:
+            return []
+        return [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
+
     def read_cell(self, cell_id: str, *, partial: bool = False) -> tuple[dict[str, np.ndarray], dict] | None:
         """A cell's per-run rows and its metadata (``wall_s``: the compute time that produced them, ...);
         with ``partial`` the finished chunks of an incomplete cell. ``None`` if nothing is there."""
-        if self.is_complete(cell_id):
-            files = [(self.cell_path(cell_id), 0, self.cell(cell_id)["runs"], False)]
-        elif partial and self.done_chunks(cell_id):
-            files = [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in sorted(self.done_chunks(cell_id))]
-        else:
+        files = self._files(cell_id, partial)
+        if not files:
             return None
         t, meta = self._read(cell_id, files)
         return {k: t.column(k).to_numpy() for k in t.column_names}, meta
@@ -546,23 +558,19 @@ class Store:
 
     # ---- status --------------------------------------------------------------------------------------------
 
-    def status(self) -> list[dict]:
-        """Per cell: state (done / partial / pending), runs done of runs, compute time so far."""
+    def status(self, *, check: bool = True) -> list[dict]:
+        """Per cell: state (done / partial / pending), runs done of runs, and ``compute_s``, the compute time
+        that produced its stored runs (from the files' metadata; None where unknown).
+
+        With ``check`` (the default) every stored file is read with the checks of :meth:`read_cell`, which is
+        what ``pmsm study run`` applies when it merges the chunks: a damaged or foreign file is the same one-line
+        error here as there, never counted as kept. Without it only the file names are listed (the count of a
+        Ctrl-C's message, which must not fail on a file that the next run will name).
+        """
         out = []
         chunk_runs = self.study["chunk_runs"]
         for c in self.cells():
-            if self.is_complete(c["id"]):
-                path = self.cell_path(c["id"])
-                md = _parquet(path, pq.read_metadata)
-                n = md.num_rows
-                self._check_owner(path, json.loads((md.metadata or {}).get(_META, b"{}")), c)
-                if n != c["runs"]:  # not "done": its rows are not the cell's runs
-                    raise ValueError(_mismatch(path, n, c["runs"]))
-                state = "done"
-            else:
-                done = self.done_chunks(c["id"])
-                n = sum(hi - lo for lo, hi in done)
-                state = "partial" if done else "pending"
+            state, n, compute = self._stored(c, check)
             out.append(
                 {
                     "id": c["id"],
@@ -570,9 +578,30 @@ class Store:
                     "runs_done": n,
                     "runs": c["runs"],
                     "chunks": -(-c["runs"] // chunk_runs),
+                    "compute_s": compute,
                 }
             )
         return out
+
+    def _stored(self, cell: dict, check: bool) -> tuple[str, int, float | None]:
+        """A cell's state, runs stored and their compute time (see :meth:`status`).
+
+        A study running into the store may merge a cell's chunks into its final file between the listing and the
+        reading (the chunks are then gone): that is retried on the new listing, not reported as damage."""
+        for attempt in range(3):
+            files = self._files(cell["id"], partial=True)
+            state = "pending" if not files else ("partial" if files[0][3] else "done")
+            if not files or not check:
+                return state, sum(hi - lo for _, lo, hi, _ in files), None
+            try:
+                table, meta = self._read(cell["id"], files)
+            except ValueError:
+                if attempt < 2 and not all(f[0].exists() for f in files):
+                    continue
+                raise
+            wall = meta.get("wall_s", math.nan)
+            return state, table.num_rows, (float(wall) if math.isfinite(wall) else None)
+        raise AssertionError  # pragma: no cover - the last attempt returns or raises
 
 
 def compare_stores(a: Store, b: Store) -> dict[str, Any]:
