@@ -41,7 +41,7 @@ from pmsm.scenarios import Scenario, get_scenario, scenario_names
 from pmsm.simulation import estimate_offline, simulate
 
 SEED, RUN = 0, 3
-SCENARIOS = scenario_names("seed")  # the system description's three
+SCENARIOS = scenario_names("seed")  # the seed's three (docs/model.md, 'Seed scenarios')
 FORMS = ("joseph", "srekf", "unsym")
 LABELS = {
     "joseph": "plain EKF (Joseph form, symmetrised)",

@@ -43,7 +43,8 @@ def test_registry_and_options():
 
 @pytest.mark.parametrize("h", [2, 15])
 def test_ce_lqg_is_the_alpha_beta_problem_on_the_linearisation_at_the_estimate(drive, co, h):
-    """The d-q formulation equals section 2.1 on A = jacobian_A(xh), z = [x - x_bar; 1], any free x_bar."""
+    """The d-q formulation equals the seed's LQ law (docs/model.md, 'LQG, cautious and dual control') on A =
+    jacobian_A(xh), z = [x - x_bar; 1], any free x_bar."""
     p = lqg.make_params(drive, v=1e-4, h=h)
     rng = np.random.default_rng(5)
     for xh, Ph in _beliefs(4):

@@ -88,7 +88,8 @@ def test_ekf_theta_estimate_is_wrapped(recorded_data):
 
 
 def reduced_numpy(y, u, scenario, config):
-    """The reduced EKF of section 1.2.1 as its module docstring states it, in plain numpy."""
+    """The reduced EKF (docs/model.md, 'The reduced model (8)-(9)') as its module docstring states it, in plain
+    numpy."""
     co = coeffs(config)
     Q = config.noise.Q_array
     R = config.noise.R_array

@@ -184,7 +184,8 @@ def test_gsf_rows_do_not_depend_on_chunking_or_threads():
 
 
 def _g_numpy(co, X, u):
-    """Model (3) for a batch of states (N, 4), transcribed from section 1.2 independently of pmsm.model."""
+    """Model (3) for a batch of states (N, 4), transcribed from docs/model.md, 'The Euler model (3)' independently of
+    pmsm.model."""
     s, c = np.sin(X[:, 3]), np.cos(X[:, 3])
     return np.column_stack(
         [

@@ -31,7 +31,7 @@ def test_long_horizon_tends_to_the_infinite_horizon_dlqr_gain(kind):
 
 def test_two_steps_by_hand():
     A, B, Xi, U = _system("unstable")
-    # S_2 = Xi; stage 1 -> L_1, S_1; stage 0 -> L_0 from S_1 (section 2.1)
+    # S_2 = Xi; stage 1 -> L_1, S_1; stage 0 -> L_0 from S_1 (docs/model.md, 'LQG, cautious and dual control')
     G = B.T @ Xi @ B + U
     S1 = A.T @ (Xi - Xi @ B @ np.linalg.solve(G, B.T @ Xi)) @ A + Xi
     G1 = B.T @ S1 @ B + U

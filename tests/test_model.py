@@ -108,7 +108,7 @@ def test_jacobian_a_symbolically_with_sympy(co):
         ]
     )
     A_sym = g_sym.jacobian([ia, ib, w, th])
-    # the document's A (section 1.2), entry by entry
+    # the seed's A (docs/model.md, 'The Euler model (3)'), entry by entry
     s, cs = sp.sin(th), sp.cos(th)
     A_doc = sp.Matrix(
         [
@@ -177,7 +177,7 @@ def test_reduced_jacobians_symbolically_with_sympy(co):
         np.testing.assert_allclose(reduced_h(co, x[2], x[3]), h9_n(*vals).ravel(), rtol=1e-13, atol=1e-15)
 
 
-# --- salient d-q model (section 1.1) --------------------------------------------------------------
+# --- salient d-q model (docs/model.md) --------------------------------------------------------------
 
 
 def _dq_gap(dt: float) -> float:

@@ -19,7 +19,7 @@ def sig5(x: float) -> str:
 
 
 def test_coefficients_match_notes_to_five_significant_digits(co):
-    # NOTES.md, "Numbers": a = 0.989899, b = 0.0071753, c = 0.036075, d = 1, e = 0.0149175
+    # docs/model.md, 'The coefficients a to e': a = 0.989899, b = 0.0071753, c = 0.036075, d = 1, e = 0.0149175
     assert sig5(co.a) == sig5(0.989899)
     assert sig5(co.b) == sig5(0.0071753)
     assert sig5(co.c) == sig5(0.036075)
@@ -32,7 +32,7 @@ def test_coefficients_match_notes_to_five_significant_digits(co):
 
 
 def test_document_value_of_a_is_a_truncation_not_a_rounding(co):
-    # the document prints a = 0.9898; the value rounds to 0.9899 (NOTES.md says: compute, never hard-code)
+    # the seed prints a = 0.9898; the value rounds to 0.9899 (docs/model.md: compute, never hard-code)
     assert round(co.a, 4) == 0.9899
 
 

@@ -1,6 +1,7 @@
-"""The PI cascade (and its oracle twin) against the formulas of section 2.2, evaluated here in numpy.
+"""The PI cascade (and its oracle twin) against the formulas of docs/model.md, 'The PI cascade', evaluated here in
+numpy.
 
-Section 2.2 with NOTES.md's reading: ``PI(eps) = P eps + I (S_{t-1} + eps)``, ``S_t = S_{t-1} + eps``;
+The law, as the project reads the seed: ``PI(eps) = P eps + I (S_{t-1} + eps)``, ``S_t = S_{t-1} + eps``;
 ``i_q* = PI(omega_bar - omega; Pi, Ii)``, ``u_d = PI(-i_d; Pu, Iu)``, ``u_q = PI(i_q* - i_q; Pu, Iu)``; the
 compensation ``u_d -= Ls omega i_q*``, ``u_q += Psi_pm omega``; the inverse Park transform; the voltage circle.
 """
@@ -15,7 +16,7 @@ import pytest
 from pmsm.params import DriveConfig
 from pmsm.simulation import simulate
 
-PI_GAINS = (3.0, 0.00375, 20.0, 0.5)  # Pi, Ii, Pu, Iu of section 2.2
+PI_GAINS = (3.0, 0.00375, 20.0, 0.5)  # Pi, Ii, Pu, Iu (docs/model.md, 'The PI cascade')
 M = DriveConfig().motor
 
 

@@ -264,7 +264,8 @@ def wrap_angle_array(a):
 
 
 def _dp_reference(As, B, Xi, U):
-    """Finite-horizon LQ with stage matrices As[k] (k = 0..h-1): the textbook recursion of section 2.1."""
+    """Finite-horizon LQ with stage matrices As[k] (k = 0..h-1): the textbook recursion (docs/model.md, 'LQG, cautious
+    and dual control')."""
     S = Xi.copy()
     for A in As[::-1]:
         G = B.T @ S @ B + U

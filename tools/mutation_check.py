@@ -1,8 +1,8 @@
 """Mutation check: plant deliberate bugs in a copy of the code and show which tests catch each.
 
 Each mutation flips one term of model (3) ``g``, of a Jacobian (the model's and the filters' own inline
-copies), of the PI law of section 2.2, or of a noise factor (plant, sensor, prior, filter). For each, the
-script copies ``src/`` and ``tests/`` to a temporary folder, applies the one textual change (which must match
+copies), of the PI law (docs/model.md, 'The PI cascade'), or of a noise factor (plant, sensor, prior, filter). For
+each, the script copies ``src/`` and ``tests/`` to a temporary folder, applies the one textual change (which must match
 exactly once), deletes every numba cache there (kernels inline their helpers, so a cached caller would keep
 the unmutated code), and runs that mutation's targeted tests against the copy (``PYTHONPATH`` pointing at
 it). The tests are chosen to be fast and never include the replays of stored results (tests/test_docs.py),
@@ -94,7 +94,7 @@ M = [
     Mutation("reduced C[1,1]: sign", "model.py", "C[1, 1] = co.b * omega * s", "C[1, 1] = -co.b * omega * s", MODEL),
     Mutation("reduced EKF's inline A01: sign of i_alpha cos", "estimators/reduced_ekf.py",
              "A01 = -co.e * (ib * s + ia * c)", "A01 = -co.e * (ib * s - ia * c)", REDUCED),
-    # --- the PI law of section 2.2
+    # --- the PI law (docs/model.md, 'The PI cascade')
     Mutation("PI: back-EMF compensation u_q -= omega Psi_pm", "controllers/pi.py", "u_q += omega * co.Psi_pm",
              "u_q -= omega * co.Psi_pm", PI),
     Mutation("PI: d decoupling sign", "controllers/pi.py", "u_d -= omega * co.Lq * i_q_ref",

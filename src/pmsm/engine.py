@@ -1,7 +1,7 @@
 """The closed-loop Monte Carlo engine: plant -> sensor -> estimator -> controller -> inverter, compiled and batched.
 
-Time convention (NOTES.md): at sample ``t`` the controller sees the belief ``x(t|t)`` and the request
-profile, and outputs ``u_t`` (the engine then applies the voltage limit); the inverter delivers it to the
+Time convention (docs/model.md, 'Time convention'): at sample ``t`` the controller sees the belief ``x(t|t)`` and the
+request profile, and outputs ``u_t`` (the engine then applies the voltage limit); the inverter delivers it to the
 motor (delayed by a sample and with the dead-time error where the scenario's truth says so); the plant
 moves to ``x_{t+1}`` under the load ``T_L,t``; the sensor gives ``y_{t+1}``; the estimator predicts with
 ``u_t`` and updates with ``y_{t+1}``. The prior is ``x(0|0)``; a first sample ``y_0`` is also taken, for
@@ -69,7 +69,7 @@ METRICS = (
     "lost_lock_s",  # time [s] spent in such episodes (after 0.25 s)
 )
 
-LOCK_ANGLE = 0.5 * math.pi  # NOTES.md, "Realistic truth": lost lock is an angle error above pi/2 ...
+LOCK_ANGLE = 0.5 * math.pi  # docs/metrics.md: lost lock is an angle error above pi/2 ...
 LOCK_MIN_S = 0.05  # ... held for 50 ms or more ...
 LOCK_START_S = 0.25  # ... after the first 0.25 s
 

@@ -1,8 +1,8 @@
 """Aggregates over Monte Carlo runs: means with standard errors, quantiles, rates with Wilson intervals.
 
 The loss of a run is ``L = J_omega + q J_u`` with ``J_omega = sum_{t=1..N} (omega_t - omega_bar)^2`` and
-``J_u = sum_{t=0..N-1} |u_t|^2`` (NOTES.md, "Control"). Wrong direction and lost lock are rates with
-Wilson intervals (NOTES.md, "Realistic truth"). Loss statistics are taken over the runs that did
+``J_u = sum_{t=0..N-1} |u_t|^2`` (docs/model.md, 'The loss'). Wrong direction and lost lock are rates with
+Wilson intervals (docs/metrics.md). Loss statistics are taken over the runs that did
 not diverge; the diverged runs are counted beside them, never silently dropped.
 """
 

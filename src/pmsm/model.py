@@ -1,18 +1,20 @@
-"""Discrete drive models of the system description, as compiled pure functions.
+"""Discrete drive models (docs/model.md), as compiled pure functions.
 
 State order is fixed everywhere in the project: ``x = [i_alpha, i_beta, omega, theta]`` (indices
 ``I_ALPHA, I_BETA, OMEGA, THETA``); inputs ``u = [u_alpha, u_beta]``; ``omega`` is the electrical speed
 and ``theta`` the electrical angle.
 
 - :func:`g` is model (3), the Euler discretisation of the surface-magnet model (1), with the load torque.
-- :func:`jacobian_A` is its Jacobian ``A = dg/dx`` (section 1.2); ``B`` is constant, :func:`input_matrix`.
+- :func:`jacobian_A` is its Jacobian ``A = dg/dx`` (docs/model.md, 'The Euler model (3)'); ``B`` is constant,
+  :func:`input_matrix`.
 - :func:`reduced_g`, :func:`reduced_A`, :func:`reduced_h`, :func:`reduced_C` are the reduced-order
-  model (8)-(9) of section 1.2.1 with state ``[omega, theta]`` and the measured currents as inputs.
-- :func:`g_dq` is the salient d-q model of section 1.1 (Euler in the rotor frame), written over the
-  alpha-beta state so that plants, estimators and metrics share one state vector.
+  model (8)-(9) (docs/model.md, 'The reduced model (8)-(9)') with state ``[omega, theta]`` and the measured currents as
+  inputs.
+- :func:`g_dq` is the salient d-q model (docs/model.md, 'The d-q frame and the salient machine'), Euler in the rotor
+  frame, written over the alpha-beta state so that plants, estimators and metrics share one state vector.
 
-The document's A has ``-e (i_beta sin + i_alpha cos)`` in row 3, column 4, which is the derivative of
-``e (i_beta cos - i_alpha sin)``; the tests check every entry against finite differences.
+The seed's A (docs/model.md, 'Corrections to the seed') has ``-e (i_beta sin + i_alpha cos)`` in row 3, column 4, which
+is the derivative of ``e (i_beta cos - i_alpha sin)``; the tests check every entry against finite differences.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ def g(co: Coeffs, x: np.ndarray, u: np.ndarray, T_L: float = 0.0) -> np.ndarray:
 
 @inline_kernel
 def jacobian_A_into(co: Coeffs, x: np.ndarray, A: np.ndarray) -> None:
-    """``A = dg/dx`` at ``x`` (section 1.2), written into ``A`` (4x4)."""
+    """``A = dg/dx`` at ``x`` (docs/model.md, 'The Euler model (3)'), written into ``A`` (4x4)."""
     s = math.sin(x[3])
     c = math.cos(x[3])
     A[0, 0] = co.a
@@ -101,7 +103,7 @@ def jacobian_A_into(co: Coeffs, x: np.ndarray, A: np.ndarray) -> None:
 
 @kernel
 def jacobian_A(co: Coeffs, x: np.ndarray) -> np.ndarray:
-    """``A = dg/dx`` at ``x`` (section 1.2)."""
+    """``A = dg/dx`` at ``x`` (docs/model.md, 'The Euler model (3)')."""
     A = np.empty((4, 4))
     jacobian_A_into(co, x, A)
     return A
@@ -125,7 +127,8 @@ def reduced_g(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: fl
 
 @inline_kernel
 def reduced_A_into(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float, A: np.ndarray) -> None:
-    """Jacobian of model (8) in ``[omega, theta]`` (section 1.2.1), written into ``A`` (2x2)."""
+    """Jacobian of model (8) in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)'), written into ``A``
+    (2x2)."""
     A[0, 0] = co.d
     A[0, 1] = -co.e * (i_beta * math.sin(theta) + i_alpha * math.cos(theta))
     A[1, 0] = co.dt
@@ -134,7 +137,7 @@ def reduced_A_into(co: Coeffs, omega: float, theta: float, i_alpha: float, i_bet
 
 @kernel
 def reduced_A(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float) -> np.ndarray:
-    """Jacobian of model (8) in ``[omega, theta]`` (section 1.2.1)."""
+    """Jacobian of model (8) in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)')."""
     A = np.empty((2, 2))
     reduced_A_into(co, omega, theta, i_alpha, i_beta, A)
     return A
@@ -148,7 +151,8 @@ def reduced_h(co: Coeffs, omega: float, theta: float) -> tuple[float, float]:
 
 @inline_kernel
 def reduced_C_into(co: Coeffs, omega: float, theta: float, C: np.ndarray) -> None:
-    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (section 1.2.1), written into ``C`` (2x2)."""
+    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)'), written into
+    ``C`` (2x2)."""
     s = math.sin(theta)
     c = math.cos(theta)
     C[0, 0] = co.b * s
@@ -159,7 +163,7 @@ def reduced_C_into(co: Coeffs, omega: float, theta: float, C: np.ndarray) -> Non
 
 @kernel
 def reduced_C(co: Coeffs, omega: float, theta: float) -> np.ndarray:
-    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (section 1.2.1)."""
+    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)')."""
     C = np.empty((2, 2))
     reduced_C_into(co, omega, theta, C)
     return C
@@ -167,7 +171,8 @@ def reduced_C(co: Coeffs, omega: float, theta: float) -> np.ndarray:
 
 @inline_kernel
 def g_dq_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: float, out: np.ndarray) -> None:
-    """Salient d-q model of section 1.1, Euler in the rotor frame, over the alpha-beta state.
+    """Salient d-q model (docs/model.md, 'The d-q frame and the salient machine'), Euler in the rotor frame, over the
+    alpha-beta state.
 
     The currents are rotated to d-q at ``theta_t``, stepped with ``Ld``, ``Lq``, and rotated back at
     ``theta_{t+1}``. With ``Ld = Lq = Ls`` it agrees with :func:`g` to first order in ``dt``.

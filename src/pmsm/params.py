@@ -3,7 +3,7 @@
 The user-facing layer is a set of validated pydantic models. The compiled kernels never see them: they
 get :class:`Coeffs`, a flat ``NamedTuple`` of floats (numba passes it by value), derived by
 :func:`coeffs`. The discrete coefficients ``a``..``e`` of model (3) are always computed from the physical
-parameters, never typed in (NOTES.md, "Numbers").
+parameters, never typed in (docs/model.md, 'The coefficients a to e').
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ __all__ = [
 
 
 class MotorParams(BaseModel):
-    """Physical parameters of the PMSM (section 1, test system of section 1.3 by default).
+    """Physical parameters of the PMSM (docs/model.md, 'The continuous model (1)'; by default docs/model.md, 'The test
+    system').
 
     ``Ls`` is the inductance the surface-magnet model (1)/(3) uses. ``Ld`` and ``Lq`` (default ``Ls``)
     are used by the salient d-q plant only, so a salient truth can be simulated against a surface-model
@@ -178,7 +179,7 @@ class DriveConfig(BaseModel):
 
 
 class Coeffs(NamedTuple):
-    """Flat, numba-friendly coefficients of the discrete models (names as in the system description)."""
+    """Flat, numba-friendly coefficients of the discrete models (names as in docs/model.md)."""
 
     a: float  # 1 - Rs dt / Ls
     b: float  # Psi_pm dt / Ls
@@ -307,5 +308,5 @@ def psd_factor(S: np.ndarray) -> np.ndarray:
 
 
 def default_drive() -> DriveConfig:
-    """The test system of section 1.3 with the circle limit |u| <= 100 V."""
+    """The test system (docs/model.md, 'The test system') with the circle limit |u| <= 100 V."""
     return DriveConfig()

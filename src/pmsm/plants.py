@@ -1,7 +1,8 @@
 """Plants: the simulated truth's dynamics, which the estimators and controllers never see directly.
 
 - ``euler-ab``: the seed's Euler alpha-beta model (3), ``x_{t+1} = g(x_t, u_t) + w_t``.
-- ``salient-dq``: the salient d-q model of section 1.1 with ``Ld``, ``Lq``, plus the same ``w_t``.
+- ``salient-dq``: the salient d-q model (docs/model.md, 'The d-q frame and the salient machine') with ``Ld``, ``Lq``,
+  plus the same ``w_t``.
 - ``continuous``: the continuous model (1) integrated with classical RK4 over ``n_sub`` substeps of the
   sample, the voltage and the load held over the sample (zero-order hold, as an inverter applies them),
   plus the same ``w_t``. With it the Euler model (3) the estimators use is a model of the plant, as on a
@@ -228,7 +229,7 @@ EULER_AB = Plant(
     block_step=euler_ab_block_step,
 )
 SALIENT_DQ = Plant(
-    "salient-dq", "salient d-q model of section 1.1 (Ld, Lq) with N(0, Q) process noise", salient_dq_step, make_params
+    "salient-dq", "salient d-q model (Ld, Lq) with N(0, Q) process noise", salient_dq_step, make_params
 )
 CONTINUOUS = Plant(
     "continuous",

@@ -88,7 +88,7 @@ PLANTS: Registry = Registry(
     {
         "euler-ab": ("the seed's Euler alpha-beta model (3) with N(0, Q) process noise", "pmsm.plants:EULER_AB"),
         "salient-dq": (
-            "salient d-q model of section 1.1 (Ld, Lq) with N(0, Q) process noise",
+            "salient d-q model (Ld, Lq) with N(0, Q) process noise",
             "pmsm.plants:SALIENT_DQ",
         ),
         "continuous": (

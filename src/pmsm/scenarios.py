@@ -63,7 +63,7 @@ __all__ = [
     "scenario_names",
 ]
 
-OMEGA_LIMIT = 30.0  # rad/s: section 2.2 keeps requests in [-30, 30]
+OMEGA_LIMIT = 30.0  # rad/s: requests stay in [-30, 30] (docs/model.md, 'Corrections to the seed')
 PLANT_NAMES = ("euler-ab", "salient-dq", "continuous")
 _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, strict=True)
 
@@ -263,7 +263,7 @@ class Scenario(BaseModel):
     def _check_request(self) -> Scenario:
         for t, v in self.reference.points:
             if not -OMEGA_LIMIT <= v <= OMEGA_LIMIT:
-                raise ValueError(f"reference: omega_bar = {v} at t = {t} s is outside [-30, 30] rad/s (section 2.2)")
+                raise ValueError(f"reference: omega_bar = {v} at t = {t} s is outside [-30, 30] rad/s")
         return self
 
     @property
@@ -352,7 +352,7 @@ def _library() -> dict[str, Scenario]:
 
 
 def scenario_names(group: str = "all") -> list[str]:
-    """Library names: ``all``, or ``seed`` (the system description's three scenarios)."""
+    """Library names: ``all``, or ``seed`` (the seed's three scenarios, docs/model.md, 'Seed scenarios')."""
     names = list(_library())
     if group == "seed":
         return [n for n in names if n.startswith("seed-")]

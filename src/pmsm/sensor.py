@@ -1,6 +1,7 @@
 """The current sensor: ``y = gain * i + offset + v``, ``v ~ N(0, R)``, rounded to the ADC step.
 
-Section 1.2's model (4) has ``y = [i_alpha, i_beta] + v``; a real drive's sensors add an offset and a
+The noise model (4) (docs/model.md, 'The noise model (4)') has ``y = [i_alpha, i_beta] + v``; a real drive's sensors
+add an offset and a
 gain error per axis and quantize (the ADC). The scenario's truth sets them (:mod:`pmsm.scenarios`); the
 estimators keep model (4). The ideal sensor takes the seed's arithmetic exactly (no multiply by 1, no
 added 0), so the seed's scenarios give the same numbers bit for bit.

@@ -1,4 +1,4 @@
-"""Clarke and Park transforms and angle wrapping (section 1.1).
+"""Clarke and Park transforms and angle wrapping (docs/model.md, 'The d-q frame and the salient machine').
 
 Amplitude-invariant Clarke transform (the Park constant kp = 3/2 in the torque equation matches it)
 and the rotation to the rotor frame: ``[d, q] = [[cos, sin], [-sin, cos]] [alpha, beta]``.

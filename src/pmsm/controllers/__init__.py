@@ -28,7 +28,7 @@ CONTROLLERS: Registry[Controller] = Registry(
     "controller",
     {
         "pi": (
-            "cascaded PI in d-q on the estimate (section 2.2), gains Pi=3 Ii=0.00375 Pu=20 Iu=0.5",
+            "cascaded PI in d-q on the estimate, gains Pi=3 Ii=0.00375 Pu=20 Iu=0.5",
             "pmsm.controllers.pi:PI",
         ),
         "oracle": (
@@ -36,17 +36,17 @@ CONTROLLERS: Registry[Controller] = Registry(
             "pmsm.controllers.pi:ORACLE",
         ),
         "lqg": (
-            "certainty-equivalent receding-horizon LQG on the linearisation at the estimate (section 2.1), "
+            "certainty-equivalent receding-horizon LQG on the linearisation at the estimate, "
             "v=0.0001 h=10",
             "pmsm.controllers.lqg:LQG",
         ),
         "cautious": (
-            "cautious LQG (section 2.3): LQ cost averaged over the angle uncertainty (trigonometric sigma points, "
+            "cautious LQG: LQ cost averaged over the angle uncertainty (trigonometric sigma points, "
             "persistent torque error), v=1e-05 h=10",
             "pmsm.controllers.cautious:CAUTIOUS",
         ),
         "dual": (
-            "poor-man's dual LQG (section 2.4): CE-LQG plus lam * predicted speed variance P_t+2[omega, omega], "
+            "poor-man's dual LQG: CE-LQG plus lam * predicted speed variance P_t+2[omega, omega], "
             "v=0.0001 h=10 lam=100",
             "pmsm.controllers.dual:DUAL",
         ),

@@ -1,7 +1,8 @@
-"""Cautious LQG (section 2.3): the LQ cost-to-go averaged over the estimator's uncertainty about the angle.
+"""Cautious LQG (docs/model.md, 'LQG, cautious and dual control'): the LQ cost-to-go averaged over the estimator's
+uncertainty about the angle.
 
 Derivation. Under the belief ``N(xh, Ph)`` the linearised model is uncertain: at a plausible state ``x^(j)``
-(a sigma point) the augmented model of :mod:`pmsm.controllers.lqg` is ``A~_j``. Section 2.3 replaces the
+(a sigma point) the augmented model of :mod:`pmsm.controllers.lqg` is ``A~_j``. The seed's sketch replaces the
 certainty-equivalent stage cost ``z' A' S A z`` by its expectation ``E[z' A(x)' S A(x) z]``, averaged over
 sigma points. Model (3) is linear in the currents and the speed once the angle is fixed, so the hypotheses
 differ through the angle error ``delta = theta - theta_hat``: it rotates the back-EMF column and the torque row,
@@ -28,7 +29,8 @@ when the angle is wrong) is held near zero even when the angle is well known, wh
 controller leaves free (with ``v = 1e-4`` it lets ``i_d`` wander by about 0.25 A, which degrades the speed
 estimate: about 30 % more speed loss than PI in the easy scenario; this controller matches PI there).
 
-Sigma points. The angle is a circular variable: with ``P_theta = 10`` (NOTES.md: "position unknown") the
+Sigma points. The angle is a circular variable: with ``P_theta = 10`` (docs/model.md, 'Seed scenarios': "position
+unknown") the
 textbook points ``xh +- sqrt((n + kappa) P)`` columns alias onto the mean (``sqrt(30) = 5.5 rad``) and would
 report no uncertainty. The points are taken along the first column of the Cholesky factor of ``Ph`` ordered
 angle first, which carries the angle and the regression of the currents and the speed on it:
@@ -239,7 +241,7 @@ def cautious_step(p: CautiousParams, ws, xh, Ph, x, ref, t, u) -> None:
 
 CAUTIOUS = Controller(
     "cautious",
-    f"cautious LQG (section 2.3): LQ cost averaged over the angle uncertainty (trigonometric sigma points, "
+    f"cautious LQG: LQ cost averaged over the angle uncertainty (trigonometric sigma points, "
     f"persistent torque error), v={DEFAULT_V:g} h={DEFAULT_H}",
     cautious_init,
     cautious_step,

@@ -1,6 +1,7 @@
-"""Poor-man's dual LQG (section 2.4): certainty-equivalent LQ plus a term that rewards a smaller predicted ``P_{t+2}``.
+"""Poor-man's dual LQG (docs/model.md, 'LQG, cautious and dual control'): certainty-equivalent LQ plus a term that
+rewards a smaller predicted ``P_{t+2}``.
 
-Loss of the input ``u_t`` (section 2.4 with ``u_bar = 0``)::
+Loss of the input ``u_t`` (the seed's dual loss with ``u_bar = 0``)::
 
     J(u) = (u - u*)' G (u - u*) + lam * P_{t+2}[omega, omega](u)
 
@@ -8,7 +9,8 @@ The first term is the certainty-equivalent LQ cost-to-go of ``u`` relative to th
 (:mod:`pmsm.controllers.lqg`; the Q-function of the LQ problem is exactly quadratic with Hessian
 ``G = B~' S_1 B~ + Upsilon``). The dual term is the predicted variance of the speed two samples ahead.
 
-Which function of ``P_{t+2}``. With the time convention of NOTES.md, ``u_t`` first moves ``x_{t+1}``, hence the
+Which function of ``P_{t+2}``. With the time convention (docs/model.md, 'Time convention'), ``u_t`` first moves
+``x_{t+1}``, hence the
 Jacobian ``A_{t+1}`` at ``x_{t+1} = g(xh, u_t)``, hence ``P_{t+2} = A_{t+1} P_{t+1|t+1} A_{t+1}' + Q`` where
 ``P_{t+1|t+1}`` is the filter's covariance after predicting with ``A_t = jacobian_A(xh)`` and updating with
 ``C = [I 0]`` and ``R`` (neither depends on ``u_t``). Only the currents of ``x_{t+1}`` depend on ``u_t``, and they
@@ -184,7 +186,7 @@ def dual_step(p: DualParams, ws, xh, Ph, x, ref, t, u) -> None:
 
 DUAL = Controller(
     "dual",
-    f"poor-man's dual LQG (section 2.4): CE-LQG plus lam * predicted speed variance P_t+2[omega, omega], "
+    f"poor-man's dual LQG: CE-LQG plus lam * predicted speed variance P_t+2[omega, omega], "
     f"v={DEFAULT_V:g} h={DEFAULT_H} lam={DEFAULT_LAM:g}",
     dual_init,
     dual_step,

@@ -5,8 +5,8 @@ needs the mean and the variances of omega and theta but no other moment. :func:`
 controller so that it sees the covariance ``diag(0, 0, P33, P44)`` (``keep_p34=False``) or that plus the
 omega-theta covariance ``P34`` (``keep_p34=True``), everything else of the belief unchanged. Comparing the
 wrapped and unwrapped controller on common random numbers tests the conjecture (docs/hyperstate.md).
-NOTES.md: the covariance recursion needs ``P34`` (theta integrates omega), so a controller that predicts
-``P`` (the dual one) is where dropping it can matter.
+docs/model.md, 'Conjecture 1': the covariance recursion needs ``P34`` (theta integrates omega), so a controller that
+predicts ``P`` (the dual one) is where dropping it can matter.
 """
 
 from __future__ import annotations

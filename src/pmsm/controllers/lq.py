@@ -1,11 +1,12 @@
-"""Finite-horizon discrete LQ: the Riccati recursion of section 2.1, compiled for small fixed sizes.
+"""Finite-horizon discrete LQ: the Riccati recursion (docs/model.md, 'LQG, cautious and dual control'), compiled for
+small fixed sizes.
 
 Problem. For ``z_{k+1} = A z_k + B u_k`` minimise ``sum_{k=1..h} z_k' Xi z_k + sum_{k=0..h-1} u_k' Upsilon u_k``.
 Dynamic programming from the end (``S_h = Xi``) gives, for ``k = h-1, ..., 0``::
 
     G_k = B' S_{k+1} B + Upsilon
     L_k = -G_k^{-1} B' S_{k+1} A                                   (u_k = L_k z_k)
-    S_k = A' (S_{k+1} - S_{k+1} B G_k^{-1} B' S_{k+1}) A + Xi       (section 2.1)
+    S_k = A' (S_{k+1} - S_{k+1} B G_k^{-1} B' S_{k+1}) A + Xi
 
 The recursion is evaluated in the equivalent "Joseph" form ``S_k = F' S_{k+1} F + L_k' Upsilon L_k + Xi`` with
 ``F = A + B L_k``: a sum of PSD terms, so ``S`` stays symmetric PSD in floating point even when ``Xi`` is

@@ -1,10 +1,13 @@
-"""Certainty-equivalent receding-horizon LQG (section 2.1) and the LQ machinery the cautious and dual controllers share.
+"""Certainty-equivalent receding-horizon LQG (docs/model.md, 'LQG, cautious and dual control') and the LQ machinery the
+cautious and dual controllers share.
 
 At every sample the controller takes the estimator's mean ``xh = x(t|t)`` (the first moment only: certainty
-equivalence), linearises model (3) there, solves the ``h``-step LQ problem of section 2.1 for the loss
+equivalence), linearises model (3) there, solves the ``h``-step LQ problem of docs/model.md, 'LQG, cautious and dual
+control', for the loss
 ``(omega - omega_bar)^2 + v |u|^2`` and applies the first input (receding horizon), then the voltage limit.
 
-Tracking and the affine term (NOTES.md). With ``A = jacobian_A(xh)`` and the constant ``B`` the model about
+Tracking and the affine term (docs/model.md, 'Corrections to the seed'). With ``A = jacobian_A(xh)`` and the constant
+``B`` the model about
 ``xh`` is ``x_{t+1} = g(xh, 0) + A (x - xh) + B u``. In ``z = x - x_bar`` it reads ``z_{t+1} = A z + B u + k``
 with ``k = g(xh, 0) - x_bar + A (x_bar - xh)``, so the augmented state ``z~ = [z; 1]`` has the linear model
 ``z~_{t+1} = [[A, k], [0, 1]] z~ + [B; 0] u``: the affine term and the reference enter exactly. ``Xi`` weights
@@ -35,8 +38,8 @@ and the recursion is run in a PSD-preserving form (:mod:`pmsm.controllers.lq`), 
 Note that ``h = 1`` gives ``u = 0`` (the input reaches ``omega`` after two steps); ``h >= 2`` is useful.
 
 First step. The kernel returns ``K = -(B' S_1 B + Upsilon)^{-1} B' S_1``; ``u_dq = K E[z~_{t+1} | u = 0]``, which
-for certainty equivalence is ``K A~ z~_t = L z~_t`` (section 2.1). The cautious controller uses the same
-call with its own expectation (:mod:`pmsm.controllers.cautious`).
+for certainty equivalence is ``K A~ z~_t = L z~_t`` (docs/model.md, 'LQG, cautious and dual control'). The cautious
+controller uses the same call with its own expectation (:mod:`pmsm.controllers.cautious`).
 
 Known weakness. The d current has no weight and, in the CE model, no effect on the speed, so ``u_d = 0`` and
 ``i_d`` wanders with the current noise (std about 0.25 A); with an angle error that is a torque error, and the
@@ -329,7 +332,7 @@ def lqg_step(p: LQParams, ws, xh, Ph, x, ref, t, u) -> None:
 
 LQG = Controller(
     "lqg",
-    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate (section 2.1), "
+    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate, "
     f"v={DEFAULT_V:g} h={DEFAULT_H}",
     lqg_init,
     lqg_step,

@@ -1,8 +1,8 @@
-"""Classical cascaded PI control in d-q (section 2.2), sensorless, and its oracle twin.
+"""Classical cascaded PI control in d-q (docs/model.md, 'The PI cascade'), sensorless, and its oracle twin.
 
 Speed loop ``i_q* = PI(omega_bar - omega, Pi, Ii)``; current loops ``u_d = PI(-i_d, Pu, Iu)``,
 ``u_q = PI(i_q* - i_q, Pu, Iu)`` with ``PI(eps) = P eps + I (S_{t-1} + eps)``, ``S_t = S_{t-1} + eps``
-(the integral gain acts on the running sum of samples, NOTES.md). The seed's decoupling
+(the integral gain acts on the running sum of samples). The seed's decoupling
 ``u_d -= Ls omega i_q*``, ``u_q += Psi_pm omega`` is applied on the reference currents (``i_d* = 0``), which
 for a salient machine reads ``u_d -= omega Lq i_q*``, ``u_q += omega (Psi_pm + Ld i_d*)``. The inverse Park
 transform gives ``u_alpha, u_beta``, then the voltage limit. No anti-windup: the seed has none.
@@ -135,7 +135,7 @@ def oracle_block_step(p: PIParams, CW, W, XH, PH, X, ref, t, U) -> None:
 _OPTIONS = ("Pi", "Ii", "Pu", "Iu")
 PI = Controller(
     "pi",
-    "cascaded PI in d-q on the estimate (section 2.2), gains Pi=3 Ii=0.00375 Pu=20 Iu=0.5",
+    "cascaded PI in d-q on the estimate, gains Pi=3 Ii=0.00375 Pu=20 Iu=0.5",
     pi_init,
     pi_step,
     make_params,

@@ -17,11 +17,11 @@ ESTIMATORS: Registry[Estimator] = Registry(
     "estimator",
     {
         "ekf": (
-            "4-state EKF on [i_alpha, i_beta, omega, theta] (section 1.2), Joseph-form update",
+            "4-state EKF on [i_alpha, i_beta, omega, theta], Joseph-form update",
             "pmsm.estimators.ekf:EKF",
         ),
         "reduced-ekf": (
-            "2-state EKF on [omega, theta] with measured currents as inputs (section 1.2.1)",
+            "2-state EKF on [omega, theta] with measured currents as inputs",
             "pmsm.estimators.reduced_ekf:REDUCED_EKF",
         ),
         "gsf": (
@@ -33,7 +33,7 @@ ESTIMATORS: Registry[Estimator] = Registry(
             "pmsm.estimators.srekf:SREKF",
         ),
         "reduced-srekf": (
-            "square-root reduced 2-state EKF on [omega, theta] (section 1.2.1), array updates of P = S S'",
+            "square-root reduced 2-state EKF on [omega, theta], array updates of P = S S'",
             "pmsm.estimators.srekf:REDUCED_SREKF",
         ),
         "ukf": (

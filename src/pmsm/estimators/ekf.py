@@ -1,4 +1,4 @@
-"""The 4-state extended Kalman filter of section 1.2, with the sign fixed as in NOTES.md.
+"""The 4-state extended Kalman filter, with the update sign corrected (docs/model.md, 'The extended Kalman filter').
 
 Per step, with ``u_t`` and ``y_{t+1}``::
 
@@ -74,7 +74,8 @@ def ekf_init(p: EKFParams, x0, P0, y0, xh, Ph, st):
 def jacobian_sc(
     co: Coeffs, i_a: float, i_b: float, w: float, s: float, c: float
 ) -> tuple[float, float, float, float, float, float, float]:
-    """The state-dependent entries of ``A = dg/dx`` (section 1.2; :func:`pmsm.model.jacobian_A_into`) on
+    """The state-dependent entries of ``A = dg/dx`` (docs/model.md, 'The Euler model (3)';
+    :func:`pmsm.model.jacobian_A_into`) on
     scalars, ``s, c`` the sine and cosine of the angle: ``(A02, A03, A12, A13, A20, A21, A23)``; the others
     are ``a``, ``d``, ``dt``, 1 and 0."""
     return (
@@ -298,7 +299,7 @@ def ekf_block_step(p: EKFParams, XH, PH, W, U, Y, NIS) -> None:
 
 EKF = Estimator(
     name="ekf",
-    description="4-state EKF on [i_alpha, i_beta, omega, theta] (section 1.2), Joseph-form update",
+    description="4-state EKF on [i_alpha, i_beta, omega, theta], Joseph-form update",
     init=ekf_init,
     step=ekf_step,
     make_params=make_params,

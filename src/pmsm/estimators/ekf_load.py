@@ -1,4 +1,5 @@
-"""The EKF of section 1.2 with a fifth state, the load torque, as a random walk (``ekf-load``).
+"""The EKF (docs/model.md, 'The extended Kalman filter') with a fifth state, the load torque, as a random walk
+(``ekf-load``).
 
 Model (1)/(3) with the load kept: the state is ``x = [i_alpha, i_beta, omega, theta, T_L]`` and::
 

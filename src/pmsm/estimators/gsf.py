@@ -2,8 +2,8 @@
 
 Why. With the position unknown (``P_theta = 10``) one EKF linearises at one angle and its ``P_theta``
 collapses within tens of samples whether that angle is right or not; in about 1% of the runs it is off by
-about pi and the controller, trusting it, turns the rotor backwards into the mirror solution of NOTES.md.
-A Gaussian sum (Alspach and Sorenson, "Nonlinear Bayesian estimation using Gaussian sum
+about pi and the controller, trusting it, turns the rotor backwards into the mirror solution (docs/model.md, 'The
+mirror ambiguity'). A Gaussian sum (Alspach and Sorenson, "Nonlinear Bayesian estimation using Gaussian sum
 approximations", IEEE TAC 1972) represents the multimodal belief by ``M`` components, each an EKF
 (:mod:`pmsm.estimators.ekf`, unchanged) with a weight updated by its own innovation likelihood::
 

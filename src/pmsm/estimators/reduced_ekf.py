@@ -1,4 +1,5 @@
-"""The reduced-order 2-state EKF of section 1.2.1: state ``[omega, theta]``, currents as measured inputs.
+"""The reduced-order 2-state EKF (docs/model.md, 'The reduced model (8)-(9)'): state ``[omega, theta]``, currents as
+measured inputs.
 
 On receiving ``y_{t+1}`` with ``u_t`` and the previous sample ``y_t``:
 
@@ -6,7 +7,7 @@ On receiving ``y_{t+1}`` with ``u_t`` and the previous sample ``y_t``:
    ``z = y_{t+1} - a y_t - c u_t = b omega_t [sin theta_t, -cos theta_t] + n_z``;
 2. predict ``[omega_{t+1}, theta_{t+1}]`` with model (8) driven by the measured currents ``y_t``.
 
-Noise (the project's choice, NOTES.md asks to state it). The exact ``n_z = w_i,t + v_{t+1} - a v_t`` is
+Noise (the project's choice, stated here as the seed leaves it open). The exact ``n_z = w_i,t + v_{t+1} - a v_t`` is
 correlated with ``n_z`` of the next step (through ``v_{t+1}``, covariance ``-a R``) and with the
 prediction noise (the measured ``y_t`` that drives (8) carries ``v_t``). Modelling that exactly means
 carrying ``v_t`` as a state, which is the 4-state filter again. This filter uses the white
@@ -198,7 +199,7 @@ def reduced_block_step(p: ReducedEKFParams, XH, PH, W, U, Y, NIS) -> None:
 
 REDUCED_EKF = Estimator(
     name="reduced-ekf",
-    description="2-state EKF on [omega, theta] with measured currents as inputs (section 1.2.1)",
+    description="2-state EKF on [omega, theta] with measured currents as inputs",
     init=reduced_init,
     step=reduced_step,
     make_params=make_params,

@@ -1,7 +1,8 @@
 """Square-root EKFs: the 4-state EKF (``srekf``) and the reduced 2-state EKF (``reduced-srekf``) carried as a
 lower-triangular factor ``S`` of the covariance, ``P = S S'``.
 
-Why. The seed's authors run the EKF of section 1.2 on fixed-point DSPs in square-root form (V. Smidl and
+Why. The seed's authors run the EKF (docs/model.md, 'The extended Kalman filter') on fixed-point DSPs in square-root
+form (V. Smidl and
 Z. Peroutka, "Advantages of square-root extended Kalman filter for sensorless control of AC drives", IEEE
 Trans. Industrial Electronics 59(11), 2012): a covariance held as ``S S'`` cannot lose symmetry or positive
 semi-definiteness, and ``S`` has the square root of ``P``'s condition number, so the same word length
@@ -32,8 +33,8 @@ different Kalman filter implementations", IEEE TAC 31(10), 1986), and ``P`` is n
   full ``R`` (no decorrelation into scalar updates, as Potter's or Carlson's sequential forms would need).
 
 Published belief: ``Ph = S S'`` (formed for the controllers only). The 4-state filter starts from the lower
-Cholesky factor of ``P0``; the reduced filter, whose measurement update comes first (section 1.2.1), uses
-``R_z`` and ``Q_red + G R G'`` of :mod:`pmsm.estimators.reduced_ekf`, the latter as the factor
+Cholesky factor of ``P0``; the reduced filter, whose measurement update comes first (docs/model.md, 'The reduced model
+(8)-(9)'), uses ``R_z`` and ``Q_red + G R G'`` of :mod:`pmsm.estimators.reduced_ekf`, the latter as the factor
 ``[Q_red^1/2, G R^1/2]``.
 """
 
@@ -243,7 +244,7 @@ SREKF = Estimator(
 
 REDUCED_SREKF = Estimator(
     name="reduced-srekf",
-    description="square-root reduced 2-state EKF on [omega, theta] (section 1.2.1), array updates of P = S S'",
+    description="square-root reduced 2-state EKF on [omega, theta], array updates of P = S S'",
     init=reduced_srekf_init,
     step=reduced_srekf_step,
     make_params=make_reduced_params,
