@@ -4,8 +4,8 @@ with each controller on a single trajectory, against real time (one sample every
 
     python benchmarks/closed_loop.py [--batch-runs 10000] [--update-readme]
 
-Prints the figures with the machine they came from; ``--update-readme`` writes them into README's ``bench``
-block, ``--update-doc`` into the ``estimator-bench`` block of docs/estimators.md. ``--ratios`` lists the
+Prints the figures with the machine they came from; ``--update-readme`` writes them into the ``bench`` block of
+docs/results.md, ``--update-doc`` into the ``estimator-bench`` block of docs/estimators.md. ``--ratios`` lists the
 controller:estimator loops whose per-run and block paths are compared on one thread (a loop with a plug-in
 that has no block form runs per-run only, and says so); ``--block-sizes`` sweeps the block size. The floor row
 is the scalar work a block cannot vectorise (the normals and the sine-cosine pairs of a step), timed alone.
@@ -195,7 +195,7 @@ def main() -> None:
     text += "".join(f"\n\n{n}" for n in notes)
     print(text)
     if args.update_readme:
-        replace_block("README.md", "bench", text)
+        replace_block("docs/results.md", "bench", text)
     if args.update_doc:
         replace_block("docs/estimators.md", "estimator-bench", text)
 

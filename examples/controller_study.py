@@ -5,7 +5,7 @@ each with the EKF and with the Gaussian-sum EKF (``gsf``).
 random numbers). Every cell's per-run outcomes go to ``docs/results/study_runs/`` as it finishes, so an
 interrupted study resumes where it stopped (a stored cell with the same runs and seed is read back, not
 rerun). Writes docs/results/study.json, docs/figures/study_loss.png and the ``study`` and ``study-tests``
-blocks of README.md: paired comparisons (exact McNemar test on the wrong-direction outcomes, paired t
+blocks of docs/results.md: paired comparisons (exact McNemar test on the wrong-direction outcomes, paired t
 interval on the loss) of every cell against PI with the same estimator, and of PI, cautious and dual on the
 Gaussian sum against PI with the EKF.
 
@@ -151,8 +151,8 @@ def main() -> None:
     print(ptable)
     print(f"study compute time {wall:.0f} s (this session {time.perf_counter() - t0:.0f} s)")
     if not args.no_readme:
-        replace_block(args.root / "README.md", "study", table)
-        replace_block(args.root / "README.md", "study-tests", ptable)
+        replace_block(args.root / "docs/results.md", "study", table)
+        replace_block(args.root / "docs/results.md", "study-tests", ptable)
 
 
 if __name__ == "__main__":

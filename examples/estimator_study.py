@@ -11,7 +11,7 @@ true runs, not a bound on that drive: those efficiencies are flagged.
 Every cell is stored as it finishes (docs/results/estimator_study/<scenario>__<estimator>.json and a
 .parquet of its curves every 5 ms, plus the per-run outcomes), so an interrupted study resumes. Writes
 docs/results/estimator_study.json, docs/estimator-study.md (the full tables), docs/figures/estimator_rmse.png
-and README's ``estimator-study`` and ``estimator-efficiency`` blocks.
+and the ``estimator-efficiency`` block of docs/results.md.
 
     python examples/estimator_study.py [--scale 1.0] [--scenarios all] [--estimators ...] [--no-readme]
 """
@@ -197,7 +197,7 @@ def main() -> None:
         replace_block(doc, "estimator-full", full_table(records))
         replace_block(doc, "estimator-efficiency-all", efficiency_table(records, ests))
     if not args.no_readme:
-        replace_block(root / "README.md", "estimator-efficiency", efficiency_table(seeds, ests))
+        replace_block(root / "docs/results.md", "estimator-efficiency", efficiency_table(seeds, ests))
     print(efficiency_table(records, ests))
 
 

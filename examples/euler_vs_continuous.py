@@ -4,8 +4,8 @@ Takes the states and voltages of recorded closed-loop runs (PI + EKF, ``seed-pth
 ``staircase`` request up to 30 rad/s) and compares, at each sample, one Euler step of model (3) with model (1)
 integrated over the sample (RK4, 100 substeps, the voltage held). The differences are shown in units of the
 process noise's standard deviation ``sqrt(Q_ii)`` per step, the yardstick the filters use. Writes
-docs/results/euler_vs_continuous.json and README's ``euler-continuous`` block (``render``, tested against the
-stored figures).
+docs/results/euler_vs_continuous.json and the ``euler-continuous`` block of docs/results.md (``render``, tested
+against the stored figures).
 
     python examples/euler_vs_continuous.py [--render-only]
 """
@@ -47,7 +47,7 @@ def one_step_differences(scenario: str, runs: int = 4) -> np.ndarray:
 
 
 def render(result: dict) -> str:
-    """The README table: per scenario and state, the median and 99th percentile of the one-step difference."""
+    """The results table: per scenario and state, the median and 99th percentile of the one-step difference."""
     lines = [
         "| scenario (PI + EKF runs) | " + " | ".join(f"{s} median / p99" for s in STATES) + " |",
         "|---|" + "---|" * len(STATES),
@@ -63,7 +63,7 @@ def main() -> None:
 
     path = Path("docs/results/euler_vs_continuous.json")
     if "--render-only" in sys.argv:
-        replace_block("README.md", "euler-continuous", render(json.loads(path.read_text())))
+        replace_block("docs/results.md", "euler-continuous", render(json.loads(path.read_text())))
         return
     result = {"dt_s": 125e-6, "units": "multiples of sqrt(Q_ii) per step", "scenarios": {}}
     for sc in ("seed-ptheta-0.01", "staircase"):
@@ -75,7 +75,7 @@ def main() -> None:
     print(json.dumps(result, indent=1))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=1) + "\n")
-    replace_block("README.md", "euler-continuous", render(result))
+    replace_block("docs/results.md", "euler-continuous", render(result))
 
 
 if __name__ == "__main__":

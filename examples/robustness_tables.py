@@ -3,8 +3,8 @@
 Reads the stores of ``studies/robustness.toml`` (docs/results/robustness_study) and
 ``studies/robustness_rare.toml`` (docs/results/robustness_rare), writes docs/robustness.md's generated blocks
 (every cell with its intervals, the paired tests, the rare-event cells), docs/figures/robustness_loss.png and
-README's ``robustness`` and ``robustness-controllers`` blocks. Everything is computed from the stored per-run
-rows, so a test can render it again and compare.
+the ``robustness`` and ``robustness-controllers`` blocks of docs/results.md. Everything is computed from the
+stored per-run rows, so a test can render it again and compare.
 
     python examples/robustness_tables.py [--root .] [--no-readme]
 """
@@ -160,7 +160,7 @@ def main() -> None:
     )
     if not args.no_readme:
         for name in ("robustness", "robustness-controllers"):
-            replace_block(args.root / "README.md", name, blocks[name])
+            replace_block(args.root / "docs/results.md", name, blocks[name])
     print(blocks["robustness"])
     print(blocks["robustness-controllers"])
 

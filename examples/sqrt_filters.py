@@ -8,8 +8,8 @@ keeps float32 operands in float32; LAPACK's ``sgeqrf`` does the square-root form
 - ``joseph``: the ``ekf`` plug-in's recursion, ``P- = A P A' + Q`` symmetrised, Joseph-form update;
 - ``srekf``: the ``srekf`` plug-in's, ``S- = tria([A S, Q^1/2])`` and the array measurement update;
 - ``unsym``: the update ``P = P- - K S K'`` with ``K S K'`` evaluated as ``K (P- C')'``, i.e. reusing ``P- C'``
-  as if ``P-`` were exactly symmetric, and no symmetrisation: the plain recursion (6)-(7) of the system
-  description as a cost-conscious implementation writes it.
+  as if ``P-`` were exactly symmetric, and no symmetrisation: the plain recursion of the seed's EKF (docs/model.md,
+  'The extended Kalman filter') as a cost-conscious implementation writes it.
 
 In float64 the first two are the plug-ins (tests/test_sqrt_filters.py checks them against
 ``estimate_offline`` to 1e-9). Measured per step: the smallest eigenvalue of the (symmetric part of the)

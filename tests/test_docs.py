@@ -1,4 +1,4 @@
-"""README cannot drift: its tables are re-rendered from the stored results, its code runs."""
+"""README and the docs cannot drift: their tables are re-rendered from the stored results, their code runs."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pmsm.report import replace_block, results_table
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+RESULTS = ROOT / "docs" / "results.md"  # the results moved out of README (issue 21)
 
 
 def _block(text: str, name: str) -> str:
@@ -30,15 +31,19 @@ def test_baseline_table_is_rendered_from_the_stored_results():
 
 
 def test_readme_figures_exist():
-    for name in re.findall(r"\]\((docs/figures/[^)]+)\)", README.read_text()):
+    names = re.findall(r"\]\((docs/figures/[^)]+)\)", README.read_text())
+    names += [f"docs/{n}" for n in re.findall(r"\]\((figures/[^)]+)\)", RESULTS.read_text())]
+    assert names
+    for name in names:
         assert (ROOT / name).stat().st_size > 10_000, name
 
 
-def test_readme_python_example_runs():
-    code = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+@pytest.mark.parametrize("doc", ["README.md", "docs/python.md"])
+def test_readme_python_example_runs(doc):
+    code = re.findall(r"```python\n(.*?)```", (ROOT / doc).read_text(), re.S)
     assert code
     for snippet in code:
-        exec(compile(snippet, "README.md", "exec"), {})
+        exec(compile(snippet, doc, "exec"), {})
 
 
 def test_replace_block(tmp_path):
@@ -54,8 +59,8 @@ def test_study_tables_are_rendered_from_the_stored_results():
     from pmsm.report import paired_table
 
     study = json.loads((ROOT / "docs/results/study.json").read_text())
-    text = README.read_text()
-    hard = "seed-ptheta-10"  # README shows the hardest scenario; docs/study-tables.md has them all
+    text = RESULTS.read_text()
+    hard = "seed-ptheta-10"  # docs/results.md shows the hardest scenario; docs/study-tables.md has them all
     assert _block(text, "study") == results_table([r for r in study["records"] if r["scenario"] == hard])
     short = [t for t in study["paired"] if t["scenario"] == hard and t["reference"] == "pi/ekf"]
     assert _block(text, "study-tests") == paired_table(short)
@@ -108,7 +113,7 @@ def test_stored_study_runs_are_reproduced_by_the_current_code(controller, estima
 def test_study_reading_quotes_the_stored_figures():
     """The prose under the study tables is written by hand; every figure it quotes must match the data."""
     study = json.loads((ROOT / "docs/results/study.json").read_text())
-    text = _block(README.read_text(), "study-reading")
+    text = _block(RESULTS.read_text(), "study-reading")
     rec = {(r["scenario"], r["controller"], r["estimator"]): r for r in study["records"]}
     pair = {(t["scenario"], t["controller"], t["estimator"], t["reference"]): t for t in study["paired"]}
     hard, mid, easy = "seed-ptheta-10", "seed-ptheta-1", "seed-ptheta-0.01"
@@ -179,14 +184,13 @@ def test_startup_figures_are_rendered_from_the_stored_measurements():
     spec.loader.exec_module(startup)
     store = json.loads((ROOT / "docs/results/startup.json").read_text())
     assert _block(CLI_DOC.read_text(), "startup") == startup.render(store)
-    assert _block(README.read_text(), "startup") == startup.render(store)
     assert set(store) == {"before", "after"}
     after = store["after"]["figures"]
     assert after["pmsm scenarios"]["median_s"] < 1.0  # the issue's targets, on the machine that measured them
     assert after["pmsm simulate --horizon 0.1"]["median_s"] < 2.0
 
 
-# --- docs/hyperstate.md and README's hyper-state paragraph ---------------------------------------------------------
+# --- docs/hyperstate.md and the results' hyper-state paragraph ---------------------------------------------------
 
 
 def _hyperstate_example():
@@ -279,7 +283,7 @@ def test_hyperstate_gsf_reading_quotes_the_stored_figures():
 
 
 def test_readme_hyperstate_paragraph_quotes_the_stored_figures():
-    text = README.read_text()
+    text = RESULTS.read_text()
     para = " ".join(text[text.index("Conjecture 1 (is") : text.index("## Speed")].split())
     loop, dec = _hyper()
     gloop, _ = _hyper("-gsf")
@@ -486,11 +490,11 @@ def test_readme_lists_the_scenario_library():
     from pmsm.report import scenario_table
     from pmsm.scenarios import SCENARIOS
 
-    assert _block(README.read_text(), "scenarios") == scenario_table(SCENARIOS.values())
+    assert _block((ROOT / "docs" / "scenarios.md").read_text(), "scenarios") == scenario_table(SCENARIOS.values())
 
 
 def test_readme_states_the_controller_study_compute_time_from_its_store():
     study = json.loads((ROOT / "docs/results/study.json").read_text())
     wall, cells = study["wall_s"], len(study["records"])
-    text = " ".join(README.read_text().split())
+    text = " ".join(RESULTS.read_text().split())
     assert f"The study's {cells} cells took {wall / 60:.0f} min of computing" in text

@@ -1,4 +1,4 @@
-"""The estimator study (issue 8): its stored cells, the tables generated from them, and README's reading."""
+"""The estimator study (issue 8): its stored cells, the tables generated from them, and docs/results.md's reading."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from pmsm.simulation import run_study
 
 ROOT = Path(__file__).resolve().parents[1]
-README = ROOT / "README.md"
+RESULTS = ROOT / "docs/results.md"
 DOC = ROOT / "docs/estimator-study.md"
 STORE = ROOT / "docs/results/estimator_study"
 study = runpy.run_path(str(ROOT / "examples/estimator_study.py"))
@@ -42,7 +42,7 @@ def test_tables_are_rendered_from_the_stored_cells(records):
     seeds = [r for r in records if r["scenario"].startswith("seed-")]
     assert _block(DOC, "estimator-full") == study["full_table"](records)
     assert _block(DOC, "estimator-efficiency-all") == study["efficiency_table"](records, ests)
-    assert _block(README, "estimator-efficiency") == study["efficiency_table"](seeds, ests)
+    assert _block(RESULTS, "estimator-efficiency") == study["efficiency_table"](seeds, ests)
     assert (ROOT / "docs/figures/estimator_rmse.png").stat().st_size > 10_000
 
 
@@ -57,14 +57,14 @@ def test_stored_runs_are_the_closed_loop_runs(scenario, estimator):
 
 def _bench_us(controller: str, estimator: str) -> float:
     m = re.search(rf"controller `{controller}` \+ `{estimator}`, single trajectory \| [0-9.]+ M steps/s \(([0-9.]+) us",
-                  _block(README, "bench"))  # fmt: skip
+                  _block(RESULTS, "bench"))  # fmt: skip
     assert m, estimator
     return float(m.group(1))
 
 
 def test_reading_quotes_the_stored_figures(records):
-    """README's estimator reading is written by hand; every figure it quotes is checked against the store."""
-    text = " ".join(_block(README, "estimator-reading").split())
+    """docs/results.md's estimator reading is written by hand; every figure it quotes is checked against the store."""
+    text = " ".join(_block(RESULTS, "estimator-reading").split())
     r = {(x["scenario"], x["estimator"]): x for x in records}
     easy, mid, hard = "seed-ptheta-0.01", "seed-ptheta-1", "seed-ptheta-10"
 
@@ -113,7 +113,7 @@ def test_reading_quotes_the_stored_figures(records):
         f"at {_bench_us('pi', 'gsf'):.2f} us per step against the particle filter's {_bench_us('pi', 'mpf'):.2f} us"
         in text
     )
-    cost = " ".join(README.read_text().split())
+    cost = " ".join(RESULTS.read_text().split())
     assert (
         f"(from {_bench_us('pi', 'flux-observer'):.2f} us for the flux observer to {_bench_us('pi', 'mpf'):.0f} us"
         in cost

@@ -22,6 +22,7 @@ def run_example(name: str, *argv: str, monkeypatch) -> None:
 def root(tmp_path):
     shutil.copy(ROOT / "README.md", tmp_path / "README.md")
     (tmp_path / "docs").mkdir()
+    shutil.copy(ROOT / "docs" / "results.md", tmp_path / "docs" / "results.md")
     shutil.copy(ROOT / "docs" / "hyperstate.md", tmp_path / "docs" / "hyperstate.md")
     (tmp_path / "docs" / "results").mkdir()
     return tmp_path
@@ -46,9 +47,9 @@ def test_controller_study(root, monkeypatch, capsys):
     pairs = [(t["controller"], t["estimator"], t["reference"]) for t in study["paired"]]
     assert pairs == [("dual", "ekf", "pi/ekf"), ("pi", "gsf", "pi/ekf"), ("dual", "gsf", "pi/ekf"),
                      ("dual", "gsf", "pi/gsf")] * 3  # fmt: skip
-    readme = (root / "README.md").read_text()
-    assert "| seed-ptheta-10 | dual | gsf | 10 |" in readme
-    assert "| seed-ptheta-10 | dual | gsf | pi/gsf | 10 |" in readme
+    results = (root / "docs/results.md").read_text()
+    assert "| seed-ptheta-10 | dual | gsf | 10 |" in results
+    assert "| seed-ptheta-10 | dual | gsf | pi/gsf | 10 |" in results
     first = capsys.readouterr().out
     # a second run reads every stored cell back instead of rerunning it, with the same tables
     run_example("controller_study.py", *argv, monkeypatch=monkeypatch)

@@ -1,4 +1,4 @@
-"""The robustness study (issue 7): its stored rows, the tables generated from them, and README's reading."""
+"""The robustness study (issue 7): its stored rows, the tables generated from them, and docs/results.md's reading."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from pmsm.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+RESULTS = ROOT / "docs/results.md"
 DOC = ROOT / "docs/robustness.md"
 STORE = ROOT / "docs/results/robustness_study"
 tables = runpy.run_path(str(ROOT / "examples/robustness_tables.py"))
@@ -58,8 +59,8 @@ def test_the_store_is_the_whole_study_file():
 @pytest.mark.parametrize(
     ("name", "path"),
     [
-        ("robustness", README),
-        ("robustness-controllers", README),
+        ("robustness", RESULTS),
+        ("robustness-controllers", RESULTS),
         ("robustness-full", DOC),
         ("robustness-paired", DOC),
         ("robustness-rare", DOC),
@@ -73,7 +74,7 @@ def test_tables_are_rendered_from_the_stored_rows(blocks, name, path):
 
 def test_robustness_figure_exists():
     assert (ROOT / "docs/figures/robustness_loss.png").stat().st_size > 10_000
-    assert "docs/figures/robustness_loss.png" in README.read_text()
+    assert "(figures/robustness_loss.png)" in RESULTS.read_text()
 
 
 @pytest.mark.parametrize(
@@ -92,14 +93,14 @@ def test_the_study_file_reproduces_stored_rows(cell):
 def test_euler_against_continuous_table_is_the_stored_measurement():
     ex = runpy.run_path(str(ROOT / "examples/euler_vs_continuous.py"))
     stored = json.loads((ROOT / "docs/results/euler_vs_continuous.json").read_text())
-    assert _block(README, "euler-continuous") == ex["render"](stored)
+    assert _block(RESULTS, "euler-continuous") == ex["render"](stored)
     # the reading's claim: every one-step difference is well inside the process noise (99% below 0.8 sigma)
     assert max(d[s]["p99"] for d in stored["scenarios"].values() for s in d) < 0.8
 
 
 def test_reading_quotes_the_stored_figures(records):
-    """README's robustness reading is written by hand; every figure it quotes is checked against the stores."""
-    text = _flat(_block(README, "robustness-reading"))
+    """docs/results.md's robustness reading is written by hand; every figure it quotes is checked against the stores."""
+    text = _flat(_block(RESULTS, "robustness-reading"))
     _, tests = store_records(STORE)
     pair = {(t["scenario"], t["controller"], t["estimator"], t["reference"]): t for t in tests}
     scenarios = list(dict.fromkeys(k[0] for k in records))
@@ -209,7 +210,7 @@ def test_reading_quotes_the_rare_event_cells():
     recs, tests = store_records(rare)
     r = {(x["scenario"], x["estimator"]): x for x in recs}
     p = {(t["scenario"], t["estimator"]): t for t in tests if t["reference"] == "pi/ekf"}
-    text = _flat(_block(README, "robustness-reading"))
+    text = _flat(_block(RESULTS, "robustness-reading"))
     sc = ("seed-ptheta-10", "continuous")
     assert all(r[(s, e)]["runs"] == 10000 for s in sc for e in ("ekf", "reduced-ekf", "gsf", "gsf-load"))
     assert (
@@ -235,7 +236,7 @@ def test_the_rerun_record_matches_the_store_and_readme_quotes_it():
     cells = json.loads((STORE / "summary.json").read_text())
     share = sum(r["wall_s"] for r in cells if r["controller"] in ("cautious", "dual")) / sum(r["wall_s"] for r in cells)
     new, old = rec["second"], rec["first"]
-    text = _flat(README.read_text())
+    text = _flat(RESULTS.read_text())
     assert (
         f"rerun from scratch on {new['completed'][:10]} (commit {new['invocations'][-1]['git_commit'][:7]}), its "
         f"{rec['cells']} cells came out identical to the store run by run" in text

@@ -19,10 +19,11 @@ from pmsm.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+RESULTS = ROOT / "docs/results.md"
 
 
-def _block(name: str) -> str:
-    m = re.search(rf"<!-- {name}:begin -->\n(.*?)\n<!-- {name}:end -->", README.read_text(), re.S)
+def _block(name: str, path: Path = README) -> str:
+    m = re.search(rf"<!-- {name}:begin -->\n(.*?)\n<!-- {name}:end -->", path.read_text(), re.S)
     assert m, name
     return m.group(1)
 
@@ -54,12 +55,12 @@ def test_controller_study_file_gives_readme_tables_from_the_stored_runs():
     ns = runpy.run_path(str(ROOT / "examples/study_tables.py"))
     study, records, rows = ns["stored_controller_study"](ROOT)
     stored = json.loads((ROOT / "docs/results/study.json").read_text())
-    hard = "seed-ptheta-10"  # README's short tables: the hardest scenario, paired against PI + EKF
-    assert _block("study") == results_table([r for r in records if r["scenario"] == hard])
+    hard = "seed-ptheta-10"  # the short tables of docs/results.md: the hardest scenario, paired against PI + EKF
+    assert _block("study", RESULTS) == results_table([r for r in records if r["scenario"] == hard])
     from pmsm.results import paired_records
 
     tests = paired_records(study, rows)
-    assert _block("study-tests") == paired_table(
+    assert _block("study-tests", RESULTS) == paired_table(
         [t for t in tests if t["scenario"] == hard and t["reference"] == "pi/ekf"]
     )
     for a, b in zip(tests, stored["paired"], strict=True):
