@@ -63,7 +63,7 @@ def has_block_form(spec) -> bool:
 def use_blocks(spec) -> bool:
     """Whether the engine runs ``spec`` in blocks by default: where the estimator and the controller have their
     block forms. Run lane by lane, an estimator costs more in a block than alone (its work for B runs crowds the
-    cache: pi + gsf 0.80 to 0.82x of the per-run path in runs of benchmarks/closed_loop.py, README's speed table)
+    cache: pi + gsf 0.80 to 0.82x of the per-run path in runs of benchmarks/closed_loop.py, docs/results.md's speed)
     and a controller gains nothing (lqg 0.96 to 1.04x), so those loops stay on the per-run path (same results)
     unless a block size is asked for."""
     _, e, c = native_forms(spec)

@@ -1,8 +1,8 @@
 """Markdown tables from study records (the dicts of :meth:`pmsm.simulation.StudyResult.record`).
 
-README's results tables are written by ``examples/readme_results.py`` through :func:`results_table`
-between ``<!-- name:begin -->`` / ``<!-- name:end -->`` markers; a test re-renders them from the stored
-JSON so the README cannot drift from the data.
+The generated tables of README and docs/ (``examples/readme_results.py`` and the other example scripts write
+them through :func:`results_table` and its siblings) lie between ``<!-- name:begin -->`` / ``<!-- name:end -->``
+markers; the tests re-render them from the stored data so the documents cannot drift from it.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def paired_table(tests: list[dict]) -> str:
 
 def scenario_table(scenarios) -> str:
     """The scenario library: name, horizon, the truth's plant and what differs from the seed, and the
-    one-line description (README's ``scenarios`` block; a test re-renders it from the library)."""
+    one-line description (the ``scenarios`` block of docs/scenarios.md; a test re-renders it from the library)."""
     lines = ["| scenario | horizon | plant | description |", "|---|---|---|---|"]
     for sc in scenarios:
         lines.append(f"| `{sc.name}` | {sc.horizon_s:g} s | {sc.truth.plant} | {sc.description} |")
