@@ -219,6 +219,11 @@ def test_architecture_names_only_modules_that_exist():
     assert unknown_names(ARCHITECTURE.read_text()) == []
 
 
+@pytest.mark.parametrize("path", [README, *sorted(DOCS.glob("*.md"))], ids=lambda p: p.name)
+def test_every_page_names_only_modules_that_exist(path):
+    assert unknown_names(path.read_text()) == []
+
+
 def test_architecture_maps_every_module():
     text = ARCHITECTURE.read_text()
     missing = [
