@@ -80,7 +80,7 @@ def main() -> None:
         "--truths", default="continuous,inverter", help="library scenarios whose truth PI + ekf is also timed on"
     )
     ap.add_argument("--cpu-time", action="store_true", help="time single trajectories by the thread's CPU time")
-    ap.add_argument("--update-readme", action="store_true")
+    ap.add_argument("--update-readme", action="store_true", help="rewrite the bench block of docs/results.md")
     ap.add_argument(
         "--update-doc", action="store_true", help="write the figures into docs/estimators.md's estimator-bench block"
     )

@@ -119,7 +119,7 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=1.0, help="multiply the run counts (for a quick look)")
     ap.add_argument("--root", type=Path, default=Path("."))
     ap.add_argument("--fresh", action="store_true", help="rerun every cell even if it is stored")
-    ap.add_argument("--no-readme", action="store_true")
+    ap.add_argument("--no-readme", action="store_true", help="leave docs/results.md as it is")
     args = ap.parse_args()
     controllers = args.controllers.split(",")
     results: list[StudyResult] = []

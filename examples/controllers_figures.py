@@ -1,6 +1,7 @@
 """Every measured figure of docs/controllers.md, from one script: stored data, rendered tables, tested prose.
 
-All runs use the tuning seed 1000 (the README study uses seed 0) and common random numbers. Parts:
+All runs use the tuning seed 1000 (the controller study of docs/results.md uses seed 0) and common random numbers.
+Parts:
 
 - ``table``: PI, CE-LQG, cautious and dual on the EKF, the three seed scenarios (1000, 1000, 2000 runs of 2 s);
   per-run outcomes in docs/results/controllers_runs/ (wrong-direction costs are recomputed from them);

@@ -171,7 +171,7 @@ def main() -> None:
     ap.add_argument("--scenarios", default="all", help="'all', 'seed' or comma-separated library names")
     ap.add_argument("--estimators", default=",".join(ESTIMATORS))
     ap.add_argument("--root", type=Path, default=Path("."))
-    ap.add_argument("--no-readme", action="store_true")
+    ap.add_argument("--no-readme", action="store_true", help="leave docs/results.md as it is")
     args = ap.parse_args()
     scs = scenario_names(args.scenarios) if args.scenarios in ("all", "seed") else args.scenarios.split(",")
     ests = args.estimators.split(",")

@@ -1,4 +1,4 @@
-"""Render a study's HTML report and take a screenshot of its first screen with headless Chromium (README).
+"""Render a study's HTML report and take a screenshot of its first screen with headless Chromium (docs/studies.md).
 
     python examples/report_screenshot.py [docs/results/baseline_study] [docs/figures/report.png]
 

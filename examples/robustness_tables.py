@@ -147,7 +147,7 @@ def render(root: Path) -> dict[str, str]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--root", type=Path, default=Path("."))
-    ap.add_argument("--no-readme", action="store_true")
+    ap.add_argument("--no-readme", action="store_true", help="leave docs/results.md as it is")
     args = ap.parse_args()
     blocks = render(args.root)
     doc = args.root / "docs/robustness.md"
