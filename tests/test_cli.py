@@ -406,8 +406,8 @@ def test_a_full_disk_is_one_line_naming_the_file_and_the_mend(capsys, tmp_path, 
 
 
 def test_scenarios_format_is_a_valid_scenario_and_the_text_readme_shows(capsys):
-    """An unknown key in a scenario file points at `pmsm scenarios --format`: it must print the format (README
-    shows the same text), and `pmsm scenarios --help` must say where the format is."""
+    """An unknown key in a scenario file points at `pmsm scenarios --format`: it must print the format
+    (docs/scenarios.md shows the same text), and `pmsm scenarios --help` must say where the format is."""
     from pathlib import Path
 
     from pmsm.scenarios import FORMAT, parse_scenario
@@ -418,10 +418,10 @@ def test_scenarios_format_is_a_valid_scenario_and_the_text_readme_shows(capsys):
     assert sc.name == "load-step" and sc.truth.plant == "euler-ab"
     for key in ("[prior]", "[reference]", "[load]", "[truth]", "[truth.inverter]", "[truth.sensor]", "horizon_s"):
         assert key in out, key
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert f"```toml\n{FORMAT}```" in readme
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    assert f"```toml\n{FORMAT}```" in doc
     code, out, _ = run(capsys, "scenarios", "--help")
-    assert code == 0 and "pmsm scenarios --format" in out and "README.md" in out
+    assert code == 0 and "pmsm scenarios --format" in out and "docs/scenarios.md" in out
 
 
 def test_the_closing_hint_quotes_a_path_with_spaces(capsys, tmp_path):

@@ -347,7 +347,7 @@ def scenarios_cmd(
     """List the scenarios, estimators, controllers and plants, with one-line descriptions.
 
     A scenario of your own is a TOML file given wherever a scenario name goes (--scenario FILE.toml, a study
-    file's scenarios); `pmsm scenarios --format` prints its format, README.md ("Scenario files") explains it.
+    file's scenarios); `pmsm scenarios --format` prints its format, docs/scenarios.md explains it.
     """
     if show_format:
         from pmsm.scenarios import FORMAT

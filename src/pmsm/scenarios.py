@@ -12,8 +12,8 @@ Everything not given is ideal: the seed's three scenarios are the filter's own m
 
 The package ships a library (``pmsm/scenario_library/*.toml``); :func:`get_scenario` takes a library name or a
 path to a user's file. Every key is validated; an error names the file, the key and the problem in one line.
-:data:`FORMAT` is the format, every key with what it means (``pmsm scenarios --format`` prints it; README's
-"Scenario files" shows the same text).
+:data:`FORMAT` is the format, every key with what it means (``pmsm scenarios --format`` prints it;
+docs/scenarios.md, "Scenario files", shows the same text).
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 #: A scenario file, every key with what it means (every key but ``name`` and ``[prior]`` optional): what
-#: ``pmsm scenarios --format`` prints and an unknown key's error points at. README shows this text (a test checks).
+#: ``pmsm scenarios --format`` prints and an unknown key's error points at. docs/scenarios.md shows this text (a test checks).
 FORMAT = """\
 name = "load-step"
 description = "0.5 N m load step at t = 1 s after a locked start"
@@ -417,7 +417,7 @@ def _library() -> dict[str, Scenario]:
 
 
 def scenario_names(group: str = "all") -> list[str]:
-    """Library names: ``all``, or ``seed`` (the system description's three scenarios)."""
+    """Library names: ``all``, or ``seed`` (the seed's three scenarios, docs/model.md, 'Seed scenarios')."""
     names = list(_library())
     if group == "seed":
         return [n for n in names if n.startswith("seed-")]
