@@ -48,7 +48,8 @@ __all__ = [
 ]
 
 #: A scenario file, every key with what it means (every key but ``name`` and ``[prior]`` optional): what
-#: ``pmsm scenarios --format`` prints and an unknown key's error points at. docs/scenarios.md shows this text (a test checks).
+#: ``pmsm scenarios --format`` prints and an unknown key's error points at; docs/scenarios.md shows this text
+#: (a test checks).
 FORMAT = """\
 name = "load-step"
 description = "0.5 N m load step at t = 1 s after a locked start"
