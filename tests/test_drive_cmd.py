@@ -42,7 +42,7 @@ def test_drive_shows_every_parameter_with_its_unit_and_speeds_in_rpm(capsys):
     assert code == 0 and err == "", err
     d = DriveConfig()
     lines = out.splitlines()
-    assert lines[0] == "drive: the nominal drive (section 1.3)"
+    assert lines[0] == "drive: the nominal drive (docs/model.md, 'The test system')"
     for name in MotorParams.model_fields:
         value = getattr(d.motor, name)
         unit = BOUNDS[f"motor.{name}"].unit

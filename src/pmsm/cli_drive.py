@@ -1,6 +1,6 @@
 """``pmsm drive``: the drive a command runs on, as a person reads it, and a drive.json to start one's own from.
 
-Every command runs the nominal drive (section 1.3's test system) unless ``--config drive.json`` gives another;
+Every command runs the nominal drive (docs/model.md, 'The test system') unless ``--config drive.json`` gives another;
 neither was visible anywhere but in the source. ``pmsm drive`` prints it: each motor parameter with its unit
 (the units of :data:`pmsm.bounds.BOUNDS`), the noise model (4), the voltage limit, the load, the sampling
 period and the PI gains, and the speeds that matter (the request's range, the no-load speed at the voltage
@@ -96,11 +96,11 @@ def drive_lines(config: Any, source: str) -> list[str]:
     pi = CONTROLLERS["pi"]
     params = pi.make_params(config)
     gains = " ".join(f"{k}={_g(getattr(params, k))}" for k in pi.options)
-    out.append(f"PI gains (pi and oracle, section 2.2; --copt NAME=VALUE): {gains}")
+    out.append(f"PI gains (pi and oracle, docs/model.md, 'The PI cascade'; --copt NAME=VALUE): {gains}")
     torque = m.kp * m.p * m.Psi_pm
     request = BOUNDS["reference"].high
     out.append("speeds (electrical; mechanical = electrical / p, in rpm)")
-    out.append(f"  requests allowed (section 2.2): ±{_speed(request, m.p)}")
+    out.append(f"  requests allowed: ±{_speed(request, m.p)}")
     out.append(f"  the seed scenarios' request omega_bar: {_speed(SCENARIOS['seed-ptheta-1'].omega_bar, m.p)}")
     out.append(f"  no-load speed at the voltage limit, u_max / Psi_pm: {_speed(lim.value / m.Psi_pm, m.p)}")
     out.append(f"torque constant kp p Psi_pm: {_g(torque)} N m per A of i_q")
@@ -149,5 +149,5 @@ def drive_cmd(
             tmp.write_text(template_text(cfg), encoding="utf-8")
         typer.echo(f"wrote {template} (edit it, then pass it as --config {template})")
         return
-    for line in drive_lines(cfg, "the nominal drive (section 1.3)" if config is None else str(config)):
+    for line in drive_lines(cfg, "the nominal drive (docs/model.md, 'The test system')" if config is None else str(config)):
         typer.echo(line)
