@@ -81,7 +81,7 @@ BOUNDS: dict[str, Bound] = {
     "noise.R": Bound(1e-12, 1e4, "A^2", "current-sensor noise variance: a standard deviation of 1 uA to 100 A"),
     "limit.u_max": Bound(0.01, 1e5, "V", "the inverter's voltage limit"),
     "T_L": Bound(-1e5, 1e5, "N m", "the drive's T_L and a scenario's [load] points; the largest motors give 1e5"),
-    "reference": Bound(-30.0, 30.0, "rad/s", "a scenario's [reference] points; docs/model.md, 'The PI cascade', keeps requests in ±30"),
+    "reference": Bound(-30.0, 30.0, "rad/s", "[reference] points: docs/model.md, 'The PI cascade'"),
     "prior.x0.current": Bound(-1e4, 1e4, "A", _CURRENT),
     "prior.x0.omega": Bound(-1e5, 1e5, "rad/s", _SPEED),
     "prior.x0.theta": Bound(-1e3, 1e3, "rad", "an angle; it is wrapped, and 1000 rad is some 160 turns"),

@@ -149,5 +149,6 @@ def drive_cmd(
             tmp.write_text(template_text(cfg), encoding="utf-8")
         typer.echo(f"wrote {template} (edit it, then pass it as --config {template})")
         return
-    for line in drive_lines(cfg, "the nominal drive (docs/model.md, 'The test system')" if config is None else str(config)):
+    title = "the nominal drive (docs/model.md, 'The test system')" if config is None else str(config)
+    for line in drive_lines(cfg, title):
         typer.echo(line)
