@@ -50,11 +50,12 @@ __all__ = ["EKF_IMM", "IMMParams", "imm_init", "imm_step", "make_params"]
 Q_SLOW = 1e-10  # (N m)^2 per sample: a load that stays put
 Q_FAST = 3e-5  # (N m)^2 per sample: ekf-load's walk, which follows a step (docs/load.md)
 # Defaults tuned on seed 1000 (PI, 30 runs each of seed-ptheta-0.01 and load-step; docs/load.md): p_up 1e-7
-# to 1e-4, p_down 3e-4 to 1e-2, mu_fast 0.01 or 0.5, P0_load 1e-4 to 1e-2, q_fast 1e-5 or 3e-5.
+# to 1e-4, p_down 3e-4 to 1e-2, mu_fast 0.001 to 0.5, P0_load 1e-4 to 1e-2, q_fast 1e-5 or 3e-5. These gave
+# 405 (no load) and 1,611 (the step): the lowest step loss; the lowest no-load loss, 353, cost 1,707 there.
 P_UP = 1e-5  # per sample: slow -> fast (a jump expected every 12.5 s of running; a step overrules it)
 P_DOWN = 1e-3  # per sample: fast -> slow (a jump settles within about 1000 samples, 0.125 s)
 MU_FAST = 0.01  # prior probability of the fast mode
-P0_LOAD = 1e-3  # (N m)^2: prior variance of the load (std 0.03 N m); a larger load is a jump to follow
+P0_LOAD = 1e-4  # (N m)^2: prior variance of the load (std 0.01 N m); a larger load is a jump to follow
 N_MODES = 2
 
 
