@@ -708,6 +708,9 @@ def _register_others() -> None:
 
     command("bound")(bound_cmd)
     register(app)
+    from pmsm.cli_export import export_cmd  # pmsm export: the estimator and controller as C (issue 23)
+
+    command("export")(export_cmd)
 
 
 _register_others()

@@ -1,0 +1,196 @@
+"""The exported library on the host: built with the system's C compiler, loaded with ctypes, replayed along a
+recorded run and closed around the project's plant.
+
+Why here and not only in the tests. The same three uses serve the test suite (tests/test_export.py), the
+measurement scripts (benchmarks/export_speed.py, tools/export_table.py) and a user who wants to see what the
+float32 build does to a study: :func:`replay` runs the library over a recorded run's measurements and request,
+:func:`plugins` wraps it as an :class:`pmsm.plugins.Estimator` and a :class:`pmsm.plugins.Controller` whose
+compiled steps call the C functions (numba calls ctypes functions directly), so :func:`pmsm.simulation.run_study`
+runs the unedited engine, plant and metrics around it.
+
+The library keeps one static state (``templates/bridge.c``): a loop that uses it runs one run after another
+in one thread (``threads=1``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pmsm.export.generate import generate_library, template
+from pmsm.params import DriveConfig
+
+__all__ = ["HostLibrary", "build_host_library", "compiler", "plugins", "replay"]
+
+#: Flags of the checked build: no fused multiply-add contraction, so the double build repeats the compiled
+#: kernels' arithmetic (numba does not contract either).
+CHECK_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror")
+
+
+def compiler() -> str | None:
+    """The host C compiler (``$CC``, else gcc or cc on the path), or None."""
+    for cc in (os.environ.get("CC"), "gcc", "cc"):
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+@dataclass
+class HostLibrary:
+    """A built shared library of one exported pair and its ctypes functions."""
+
+    path: Path
+    estimator: str
+    controller: str
+    real: str
+    lib: ctypes.CDLL
+
+    def __post_init__(self) -> None:
+        D = ctypes.POINTER(ctypes.c_double)
+        specs = {
+            "bridge_init": ([D, D, D, D, D], None),
+            "bridge_observe": ([D, D, D], ctypes.c_double),
+            "bridge_command": ([ctypes.c_double, D], None),
+            "bridge_replay": ([ctypes.c_long, D, D, D, D], None),
+        }
+        for name, (args, res) in specs.items():
+            fn = getattr(self.lib, name)
+            fn.argtypes = args
+            fn.restype = res
+
+
+def build_host_library(
+    estimator: str,
+    controller: str,
+    folder: str | os.PathLike[str] | None = None,
+    *,
+    real: str = "double",
+    config: DriveConfig | None = None,
+    flags: tuple[str, ...] = CHECK_FLAGS,
+) -> HostLibrary:
+    """Generate the pair's library and build it, with the ctypes bridge, as a shared library.
+
+    Parameters
+    ----------
+    estimator, controller
+        The exported pair.
+    folder
+        Where the sources and the shared library go (default: a new temporary folder).
+    real
+        ``"float"`` or ``"double"``: the build's scalar type.
+    config
+        The nominal drive (default :class:`pmsm.params.DriveConfig`).
+    flags
+        Compiler flags (:data:`CHECK_FLAGS` by default).
+
+    Returns
+    -------
+    HostLibrary
+        The loaded library.
+    """
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC, or install gcc)")
+    folder = Path(folder or tempfile.mkdtemp(prefix=f"pmsm-export-{estimator}-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    config = config or DriveConfig()
+    files = generate_library(estimator, controller, config, real, np.zeros(4), np.eye(4), "none")
+    files["bridge.c"] = template("bridge.c")
+    for name, text in files.items():
+        (folder / name).write_text(text, encoding="utf-8")
+    so = folder / f"libpmsm_{estimator}_{controller}_{real}.so"
+    define = "-DPMSM_REAL_FLOAT" if real == "float" else "-DPMSM_REAL_DOUBLE"
+    cmd = [cc, *flags, "-fPIC", "-shared", define, "-o", str(so), "pmsm_drive.c", "bridge.c", "-lm"]
+    done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr}")
+    return HostLibrary(so, estimator, controller, real, ctypes.CDLL(str(so)))
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+def replay(lib: HostLibrary, x0: np.ndarray, P0: np.ndarray, inputs: np.ndarray) -> dict[str, np.ndarray]:
+    """Run the library over a recorded run.
+
+    Parameters
+    ----------
+    lib
+        The built library.
+    x0, P0
+        The prior (4,) and (4, 4): [A, A, rad/s, rad].
+    inputs
+        (N, 3): ``y_alpha, y_beta`` [A] and ``omega_ref`` [rad/s] of samples ``k = 0 .. N - 1``.
+
+    Returns
+    -------
+    dict
+        ``u`` (N, 2) [V]: the commands; ``xh`` (N, 4) and ``Ph`` (N, 4, 4): the beliefs ``x(k|k)``.
+    """
+    inputs = np.ascontiguousarray(inputs, dtype=float)
+    n = inputs.shape[0]
+    out = np.empty((n, 22))
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    P0 = np.ascontiguousarray(P0, dtype=float)
+    lib.lib.bridge_replay(n, _ptr(x0), _ptr(P0), _ptr(inputs), _ptr(out))
+    return {"u": out[:, :2], "xh": out[:, 2:6], "Ph": out[:, 6:].reshape(n, 4, 4)}
+
+
+def plugins(lib: HostLibrary) -> tuple:
+    """The library as an estimator and a controller plug-in (:mod:`pmsm.plugins`) for the engine.
+
+    The estimator's ``init`` is the library's ``pmsm_init`` followed by the sample ``y_0``, its ``step`` the
+    library's update with ``y_{t+1}`` (predicting with the command the library returned, which is the ``u_t``
+    the engine passes); the controller's ``step`` is the library's command on that belief with ``ref[t]``.
+    Together they are ``pmsm_step``, split where the engine puts the plant in between.
+
+    Returns
+    -------
+    (Estimator, Controller)
+        Named ``c-<estimator>-<real>`` and ``c-<controller>-<real>``.
+    """
+    import numba
+
+    from pmsm.plugins import Controller, Estimator
+
+    c_init = lib.lib.bridge_init
+    c_observe = lib.lib.bridge_observe
+    c_command = lib.lib.bridge_command
+
+    @numba.njit
+    def init(ep, x0, P0, y0, xh, Ph, st):
+        x0c = np.ascontiguousarray(x0)
+        P0c = np.ascontiguousarray(P0)
+        y0c = np.ascontiguousarray(y0)
+        c_init(x0c.ctypes, P0c.ctypes, y0c.ctypes, xh.ctypes, Ph.ctypes)
+        return 0
+
+    @numba.njit
+    def step(ep, xh, Ph, ws, u, y):
+        yc = np.ascontiguousarray(y)
+        return c_observe(yc.ctypes, xh.ctypes, Ph.ctypes)
+
+    @numba.njit
+    def ctrl_init(cp, ws):
+        pass
+
+    @numba.njit
+    def ctrl_step(cp, ws, xh, Ph, x, ref, t, u):
+        c_command(ref[t], u.ctypes)
+
+    nees_start = 2 if lib.estimator == "reduced-ekf" else 0
+    est = Estimator(
+        f"c-{lib.estimator}-{lib.real}", f"exported C {lib.estimator} ({lib.real})", init, step,
+        lambda config, **_: 0.0, nees_start=nees_start,
+    )  # fmt: skip
+    ctrl = Controller(f"c-{lib.controller}-{lib.real}", f"exported C {lib.controller} ({lib.real})", ctrl_init,
+                      ctrl_step, lambda config, **_: 0.0)  # fmt: skip
+    return est, ctrl

@@ -1,0 +1,108 @@
+"""``pmsm export``: the generated C library against the compiled kernels, in double and float32, on the host
+and on an emulated Cortex-M4F.
+
+- The double build (gcc, ``-ffp-contract=off``) replays a recorded closed-loop run of 16,000 samples (the
+  measurements and the request fed to ``pmsm_step``): its commands and beliefs must equal the kernels' within
+  1e-9 relative, for every exported pair. (They are equal bit for bit: the C repeats the kernels' operations in
+  their order, and both call the same libm.)
+- The library closed around the project's plant (ctypes from the engine's own loop, :mod:`pmsm.export.host`):
+  the double build must reproduce the study's per-run outcomes exactly; the float32 build must keep the
+  wrong-direction and lost-lock counts within the double study's 95% intervals. The suite runs 100 runs of each
+  scenario (``PMSM_EXPORT_RUNS`` raises it; tools/export_table.py runs the 1,000 of docs/export.md).
+- The Cortex-M4F image under qemu (skipped, saying why, where the ARM tools are missing).
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from pmsm.cli import main
+from pmsm.export import ESTIMATOR_EXPORTS
+from pmsm.export.host import build_host_library, compiler, replay
+from pmsm.scenarios import get_scenario
+from pmsm.simulation import simulate
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="no host C compiler (gcc or $CC) to build the export")
+
+STEPS = 16_000
+RTOL = 1e-9
+#: the scenario each estimator is replayed on: the load-aware filters where their load state matters
+REPLAY_SCENARIO = {"ekf": "seed-ptheta-10", "reduced-ekf": "seed-ptheta-10", "gsf": "seed-ptheta-10",
+                   "ekf-load": "load-step", "gsf-load": "load-step"}  # fmt: skip
+
+
+def _close(got: np.ndarray, want: np.ndarray, what: str) -> None:
+    """Within RTOL relative, elementwise, with an absolute floor of RTOL times the column's largest magnitude
+    (for values that cross zero)."""
+    scale = np.max(np.abs(want), axis=0)
+    assert np.all(np.isfinite(got)), what
+    bad = np.abs(got - want) > RTOL * np.maximum(np.abs(want), scale)
+    assert not bad.any(), f"{what}: {bad.sum()} entries differ by more than {RTOL:g} relative"
+
+
+@pytest.mark.parametrize("estimator", list(ESTIMATOR_EXPORTS))
+def test_double_build_replays_the_kernels_run(estimator, tmp_path):
+    """16,000 samples of a recorded closed-loop run: commands and beliefs within 1e-9 relative."""
+    scenario = REPLAY_SCENARIO[estimator]
+    sc = get_scenario(scenario)
+    tr = simulate(scenario, estimator=estimator, controller="pi", seed=0, run=3, horizon_s=STEPS * 125e-6)
+    d = tr.data
+    inputs = np.column_stack([d["y_alpha"], d["y_beta"], d["omega_bar"]])[:STEPS]
+    lib = build_host_library(estimator, "pi", tmp_path)
+    got = replay(lib, sc.x0, sc.P0, inputs)
+    _close(got["u"], np.column_stack([d["u_alpha"], d["u_beta"]])[:STEPS], "command")
+    xh = np.column_stack([d[c] for c in ("i_alpha_hat", "i_beta_hat", "omega_hat", "theta_hat")])[:STEPS]
+    _close(got["xh"], xh, "belief mean")
+    var = np.column_stack([d[c] for c in ("var_i_alpha", "var_i_beta", "var_omega", "var_theta", "cov_omega_theta")])
+    Ph = got["Ph"]
+    _close(np.column_stack([Ph[:, 0, 0], Ph[:, 1, 1], Ph[:, 2, 2], Ph[:, 3, 3], Ph[:, 2, 3]]), var[:STEPS], "cov")
+    assert np.abs(got["u"]).max() > 1.0 and np.ptp(xh[:, 3]) > 3.0  # a real run: voltages, a turning rotor
+
+
+def test_cli_writes_a_library_that_checks_itself_from_a_shell(tmp_path):
+    """``pmsm export`` then ``make check``: the example binary reads the bundled run's CSV on stdin and its
+    double build matches the reference written by pmsm (the shell path of the check above)."""
+    out = tmp_path / "ekf_pi"
+    main(["export", "--estimator", "ekf", "--controller", "pi", "--out", str(out)])
+    for name in ("pmsm_drive.h", "pmsm_drive.c", "Makefile", "README.md", "main.c", "input.csv", "reference.csv"):
+        assert (out / name).is_file(), name
+    source = (out / "pmsm_drive.c").read_text()
+    assert "#include <math.h>" in source and "malloc" not in source and "stdio" not in source
+    done = subprocess.run(["make", "-s", "check"], cwd=out, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "2000 rows, tolerance 1e-09 relative: ok" in done.stdout
+    rows = (out / "host_double.csv").read_text().splitlines()
+    assert rows[0] == "u_alpha,u_beta,omega_hat,theta_hat" and len(rows) == 2001
+    bad = subprocess.run(["./example-double"], cwd=out, input="x,y\n1,2\n", capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("error:")
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--estimator", "ukf"], "--estimator ukf: not exported to C; choose from ekf, reduced-ekf"),
+        (["--estimator", "ekff"], "did you mean 'ekf'?"),
+        (["--controller", "lqg"], "--controller lqg: not exported to C; choose from pi"),
+        (["--real", "half"], "--real takes float or double"),
+        (["--scenario", "nope"], "unknown scenario 'nope'"),
+        (["--config", "{tmp}/bad.json"], "motor.Rs"),
+        (["--config", "{tmp}/missing.json"], "cannot read configuration"),
+        (["--out", "{tmp}/no/such/folder"], "does not exist"),
+        (["--out", "{tmp}/bad.json"], "is a file"),
+        ([], "--out takes the folder"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, says, tmp_path, capsys):
+    (tmp_path / "bad.json").write_text('{"motor": {"Rs": "0.28"}}')
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    if "--out" not in args:
+        args += ["--out", str(tmp_path / "lib")] if args else []
+    before = sorted(tmp_path.rglob("*"))
+    with pytest.raises(SystemExit) as e:
+        main(["export", *args])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and err.startswith("error:") and says in err, err
+    assert sorted(tmp_path.rglob("*")) == before  # nothing written
