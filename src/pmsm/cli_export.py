@@ -22,8 +22,12 @@ def export_cmd(
     ] = None,
     real: Annotated[str, typer.Option("--real", help="default scalar type of the build: float or double")] = "double",
     scenario: Annotated[
-        str, typer.Option(help="scenario whose prior the example uses and whose run 0 is bundled as input")
-    ] = "seed-ptheta-10",
+        str | None,
+        typer.Option(
+            help="scenario whose prior the example uses and whose run 0 is bundled as input (default: "
+            "load-step for ekf-load and gsf-load, else seed-ptheta-10)"
+        ),
+    ] = None,
     # text, not Path: Path("") is ".", and an empty --out must not make the current folder the library
     out: Annotated[str, typer.Option("--out", help="output folder (created; its parent must exist)")] = "",
 ) -> None:
@@ -40,7 +44,8 @@ def export_cmd(
         fail(f"--controller {controller}: not exported to C; choose from {', '.join(CONTROLLER_EXPORTS)}")
     if real not in REALS:
         fail(f"--real takes float or double, got {real!r}")
-    parse_names(scenario, "scenario", flag="--scenario", many=False)
+    if scenario is not None:
+        parse_names(scenario, "scenario", flag="--scenario", many=False)
     if not out.strip():
         fail("--out takes the folder to write the library into, e.g. --out ekf_pi/")
     cfg = _config(config)

@@ -27,7 +27,7 @@ import numpy as np
 from pmsm.export.generate import generate_library, template
 from pmsm.params import DriveConfig
 
-__all__ = ["HostLibrary", "build_host_library", "compiler", "plugins", "replay"]
+__all__ = ["HostLibrary", "build_host_library", "closed_loop", "compiler", "plugins", "replay"]
 
 #: Flags of the checked build: no fused multiply-add contraction, so the double build repeats the compiled
 #: kernels' arithmetic (numba does not contract either).
@@ -59,11 +59,21 @@ class HostLibrary:
             "bridge_observe": ([D, D, D], ctypes.c_double),
             "bridge_command": ([ctypes.c_double, D], None),
             "bridge_replay": ([ctypes.c_long, D, D, D, D], None),
+            "bridge_indefinite": ([ctypes.POINTER(ctypes.c_long)] * 2, None),
+            "bridge_set_start": ([ctypes.c_int], None),
         }
         for name, (args, res) in specs.items():
             fn = getattr(self.lib, name)
             fn.argtypes = args
             fn.restype = res
+        self.lib.bridge_set_start(2 if self.estimator == "reduced-ekf" else 0)
+
+    def indefinite(self) -> tuple[int, int]:
+        """Updates, and runs, whose belief covariance (its estimated block) was not positive definite since the
+        last call: where a float32 filter loses definiteness."""
+        steps, runs = ctypes.c_long(0), ctypes.c_long(0)
+        self.lib.bridge_indefinite(ctypes.byref(steps), ctypes.byref(runs))
+        return int(steps.value), int(runs.value)
 
 
 def build_host_library(
@@ -194,3 +204,35 @@ def plugins(lib: HostLibrary) -> tuple:
     ctrl = Controller(f"c-{lib.controller}-{lib.real}", f"exported C {lib.controller} ({lib.real})", ctrl_init,
                       ctrl_step, lambda config, **_: 0.0)  # fmt: skip
     return est, ctrl
+
+
+def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs: tuple | None = None) -> dict:
+    """A Monte Carlo study of the library closed around the scenario's plant (:func:`pmsm.simulation.run_study`,
+    one thread: the library's state is static).
+
+    Parameters
+    ----------
+    lib
+        The built library.
+    scenario
+        The scenario (prior, request, load, truth).
+    runs
+        Runs ``0 .. runs - 1`` of ``seed`` (the same noise as the study of the compiled pair).
+    seed
+        The study seed.
+    plugs
+        :func:`plugins` of ``lib`` already compiled (a new pair is compiled otherwise).
+
+    Returns
+    -------
+    dict
+        ``result`` (:class:`pmsm.simulation.StudyResult`), ``indefinite_steps`` and ``indefinite_runs`` (updates
+        and runs whose belief covariance lost definiteness).
+    """
+    from pmsm.simulation import run_study
+
+    est, ctrl = plugs or plugins(lib)
+    lib.indefinite()  # reset the counters
+    result = run_study(scenario, estimator=est, controller=ctrl, runs=runs, seed=seed, threads=1, block_size=1)
+    steps, bad_runs = lib.indefinite()
+    return {"result": result, "indefinite_steps": steps, "indefinite_runs": bad_runs}

@@ -11,7 +11,7 @@ FPFLAGS = -ffp-contract=off
 ARM_CC = arm-none-eabi-gcc
 ARM_SIZE = arm-none-eabi-size
 ARM_FLAGS = -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -std=c99 -O2 -ffp-contract=off \
-	-ffunction-sections -fdata-sections -Wall -DPMSM_REAL_FLOAT
+	-fno-math-errno -ffunction-sections -fdata-sections -Wall -DPMSM_REAL_FLOAT
 QEMU = qemu-system-arm
 QEMU_FLAGS = -M mps2-an386 -nographic -monitor none -serial none -semihosting-config enable=on,target=native \
 	-icount shift=4
@@ -36,12 +36,12 @@ check: example-double compare
 	./compare reference.csv host_double.csv 1e-9
 
 arm: pmsm_arm.elf
+	$$(ARM_SIZE) pmsm_drive_arm.o pmsm_arm.elf
 
 pmsm_arm.elf: arm_main.c startup.c pmsm_drive.c pmsm_drive.h recorded_input.h arm.ld
-	$$(ARM_CC) $$(ARM_FLAGS) -c -o pmsm_drive_arm.o pmsm_drive.c
-	$$(ARM_CC) $$(ARM_FLAGS) -nostartfiles -Wl,--gc-sections -T arm.ld -o $$@ startup.c arm_main.c \
+	$$(ARM_CC) $$(ARM_FLAGS) -fstack-usage -c -o pmsm_drive_arm.o pmsm_drive.c
+	$$(ARM_CC) $$(ARM_FLAGS) -nostartfiles -Wl,--gc-sections -Wl,-Map=pmsm_arm.map -T arm.ld -o $$@ startup.c arm_main.c \
 		pmsm_drive_arm.o -lm -lc -lnosys
-	$$(ARM_SIZE) pmsm_drive_arm.o $$@
 
 qemu: pmsm_arm.elf example-float compare
 	$$(QEMU) $$(QEMU_FLAGS) -kernel pmsm_arm.elf > arm_out.txt 2>&1
@@ -49,7 +49,7 @@ qemu: pmsm_arm.elf example-float compare
 	./compare host_float.csv arm_out.txt $$(ARM_TOLERANCE)
 
 clean:
-	rm -f example example-float example-double compare pmsm_arm.elf pmsm_drive_arm.o arm_out.txt host_float.csv \
+	rm -f example example-float example-double compare pmsm_arm.elf pmsm_arm.map pmsm_drive_arm.o pmsm_drive_arm.su arm_out.txt host_float.csv \
 		host_double.csv
 
 .PHONY: all check arm qemu clean

@@ -67,7 +67,7 @@ int main(void)
     static const pmsm_real x0[4] = PMSM_PRIOR_X0;
     static const pmsm_real P0[16] = PMSM_PRIOR_P0;
     static char line[64];
-    uint32_t total = 0, overhead = 0, calib, t0, t1, k;
+    uint32_t total = 0, worst = 0, overhead = 0, calib, t0, t1, k;
     char *p;
     SYST_RVR = 0xFFFFFFu;
     SYST_CVR = 0u;
@@ -87,6 +87,7 @@ int main(void)
         pmsm_step(&state, y, recorded_input[k][2], u);
         t1 = SYST_CVR;
         total += since(t0, t1);
+        if (since(t0, t1) > worst) worst = since(t0, t1);
         pmsm_belief(&state, xh, 0);
         p = line;
         *p++ = 'h';
@@ -106,8 +107,8 @@ int main(void)
         static char tail[160];
         p = tail;
         {
-            const char *w[] = {"ticks ", " steps ", " calib_ticks ", " calib_insns ", " overhead_ticks ", " state_bytes "};
-            uint32_t v[6];
+            const char *w[] = {"ticks ", " steps ", " calib_ticks ", " calib_insns ", " overhead_ticks ", " state_bytes ", " worst_ticks "};
+            uint32_t v[7];
             int i;
             const char *q;
             v[0] = total;
@@ -116,7 +117,8 @@ int main(void)
             v[3] = 2u * CALIB_LOOPS;
             v[4] = overhead;
             v[5] = (uint32_t)sizeof(pmsm_state);
-            for (i = 0; i < 6; i++) {
+            v[6] = worst;
+            for (i = 0; i < 7; i++) {
                 for (q = w[i]; *q; q++) *p++ = *q;
                 p = dec(p, v[i]);
             }

@@ -1,9 +1,49 @@
 /* bridge.c (host checks only, not part of the exported library): the library behind a double interface with
    one static state, for ctypes (pmsm.export.host): the closed loop around the project's plant and the replay
    of a recorded run. */
+#include <math.h>
+
 #include "pmsm_drive.h"
 
 static pmsm_state bridge_state;
+static long steps_indefinite, runs_indefinite, run_indefinite; /* beliefs that lost definiteness */
+static int start_index; /* the belief's estimated states start here (2: the reduced EKF's measured currents) */
+
+/* whether the estimated block of the belief's covariance is positive definite (Cholesky in double) */
+static int definite(const pmsm_real *P)
+{
+    double L[4][4];
+    int i, j, k;
+    for (j = start_index; j < 4; j++) {
+        double d = (double)P[j * 4 + j];
+        for (k = start_index; k < j; k++) d -= L[j][k] * L[j][k];
+        if (!(d > 0.0)) return 0;
+        L[j][j] = sqrt(d);
+        for (i = j + 1; i < 4; i++) {
+            double v = (double)P[i * 4 + j];
+            for (k = start_index; k < j; k++) v -= L[i][k] * L[j][k];
+            L[i][j] = v / L[j][j];
+        }
+    }
+    return 1;
+}
+
+static void flush_run(void)
+{
+    if (run_indefinite) runs_indefinite++;
+    run_indefinite = 0;
+}
+
+/* the counts of updates and of runs whose belief covariance was not positive definite (since the last call) */
+void bridge_indefinite(long *steps, long *runs)
+{
+    flush_run();
+    *steps = steps_indefinite;
+    *runs = runs_indefinite;
+    steps_indefinite = runs_indefinite = 0;
+}
+
+void bridge_set_start(int start) { start_index = start; }
 
 static void belief_out(double *xh, double *Ph)
 {
@@ -23,6 +63,7 @@ void bridge_init(const double *x0, const double *P0, const double *y0, double *x
     for (i = 0; i < 16; i++) P[i] = (pmsm_real)P0[i];
     y[0] = (pmsm_real)y0[0];
     y[1] = (pmsm_real)y0[1];
+    flush_run();
     pmsm_init(&bridge_state, x, P);
     pmsm_observe(&bridge_state, y);
     belief_out(xh, Ph);
@@ -36,6 +77,10 @@ double bridge_observe(const double *y, double *xh, double *Ph)
     yy[0] = (pmsm_real)y[0];
     yy[1] = (pmsm_real)y[1];
     nis = (double)pmsm_observe(&bridge_state, yy);
+    if (!definite(bridge_state.Ph)) {
+        steps_indefinite++;
+        run_indefinite = 1;
+    }
     belief_out(xh, Ph);
     return nis;
 }

@@ -11,7 +11,7 @@
 #define MAXROWS 200000
 
 static double a[MAXROWS][4], b[MAXROWS][4];
-static double ticks = -1, steps = 0, calib_ticks = 0, calib_insns = 0, overhead_ticks = 0;
+static double ticks = -1, steps = 0, calib_ticks = 0, calib_insns = 0, overhead_ticks = 0, state_bytes = 0, worst_ticks = 0;
 
 static long read_rows(const char *path, double (*out)[4])
 {
@@ -25,8 +25,8 @@ static long read_rows(const char *path, double (*out)[4])
     while (fgets(line, sizeof line, f) && n < MAXROWS) {
         if (line[0] == 'u' || line[0] == '\n') continue; /* header */
         if (strncmp(line, "ticks", 5) == 0) {
-            sscanf(line, "ticks %lf steps %lf calib_ticks %lf calib_insns %lf overhead_ticks %lf", &ticks, &steps,
-                   &calib_ticks, &calib_insns, &overhead_ticks);
+            sscanf(line, "ticks %lf steps %lf calib_ticks %lf calib_insns %lf overhead_ticks %lf state_bytes %lf worst_ticks %lf",
+                   &ticks, &steps, &calib_ticks, &calib_insns, &overhead_ticks, &state_bytes, &worst_ticks);
             continue;
         }
         if (line[0] == 'h') { /* h XXXXXXXX XXXXXXXX XXXXXXXX XXXXXXXX: single-precision bit patterns */
@@ -74,7 +74,10 @@ int main(int argc, char **argv)
         if (!(worst <= tol * (scale > 0 ? scale : 1))) bad = 1;
     }
     printf("%ld rows, tolerance %g relative: %s\n", na, tol, bad ? "FAIL" : "ok");
-    if (ticks >= 0 && steps > 0 && calib_ticks > 0)
+    if (ticks >= 0 && steps > 0 && calib_ticks > 0) {
         printf("instructions per step: %.0f\n", (ticks - overhead_ticks) / steps * calib_insns / calib_ticks);
+        printf("most instructions in one step: %.0f\n", (worst_ticks - overhead_ticks / steps) * calib_insns / calib_ticks);
+        printf("state: %.0f bytes\n", state_bytes);
+    }
     return bad;
 }
