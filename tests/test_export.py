@@ -14,13 +14,15 @@ and on an emulated Cortex-M4F.
 
 from __future__ import annotations
 
+import os
 import subprocess
 
 import numpy as np
 import pytest
 
 from pmsm.cli import main
-from pmsm.export import ESTIMATOR_EXPORTS
+from pmsm.export import ARM_TOLERANCE, ESTIMATOR_EXPORTS, export_library
+from pmsm.export.arm import APT_PACKAGES, arm_check, missing_tools
 from pmsm.export.host import build_host_library, compiler, replay
 from pmsm.scenarios import get_scenario
 from pmsm.simulation import simulate
@@ -106,3 +108,49 @@ def test_bad_input_is_one_line_and_exit_2(args, says, tmp_path, capsys):
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.count("\n") == 1 and err.startswith("error:") and says in err, err
     assert sorted(tmp_path.rglob("*")) == before  # nothing written
+
+
+CLOSED_LOOP_RUNS = int(os.environ.get("PMSM_EXPORT_RUNS", "100"))
+
+
+def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals():
+    """The Gaussian sum (the heaviest filter, nine covariances) closed around the plant on seed-ptheta-10: the
+    double build's runs are the study's runs (every outcome and loss equal); float32 keeps the wrong-direction
+    and lost-lock counts within the double study's 95% intervals and no belief covariance loses definiteness.
+    The suite runs 100 runs (PMSM_EXPORT_RUNS); docs/export.md has 1,000 runs of every pair on two scenarios."""
+    from pmsm.export.host import closed_loop
+    from pmsm.metrics import wilson_interval
+    from pmsm.simulation import run_study
+
+    scenario, n = "seed-ptheta-10", CLOSED_LOOP_RUNS
+    ref = run_study(scenario, estimator="gsf", controller="pi", runs=n, seed=0, threads=2).per_run
+    double = closed_loop(build_host_library("gsf", "pi", real="double"), scenario, n)
+    got = double["result"].per_run
+    for k in ("wrong_direction", "lost_lock", "diverged", "steps"):
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+    np.testing.assert_allclose(got["loss"], ref["loss"], rtol=1e-9)
+    single = closed_loop(build_host_library("gsf", "pi", real="float"), scenario, n)
+    f = single["result"].per_run
+    for k in ("wrong_direction", "lost_lock"):
+        lo, hi = wilson_interval(int(ref[k].sum()), n)
+        assert lo <= f[k].mean() <= hi, f"{k}: float32 {int(f[k].sum())} of {n}, double's interval [{lo}, {hi}]"
+    assert f["diverged"].sum() == 0 and single["indefinite_runs"] == 0 and double["indefinite_runs"] == 0
+    # the loss moves by rounding only: the float32 runs stay the double runs, to 1e-3 of the mean loss
+    assert abs(f["loss"].mean() - ref["loss"].mean()) < 1e-3 * ref["loss"].mean()
+
+
+@pytest.mark.skipif(bool(missing_tools()), reason=f"the ARM check needs {', '.join(missing_tools())}: install the "
+                    f"Debian packages {', '.join(APT_PACKAGES)}")  # fmt: skip
+@pytest.mark.parametrize("estimator", ["ekf", "gsf"])
+def test_cortex_m4f_image_under_qemu_equals_the_host_float32_build(estimator, tmp_path):
+    """``make arm`` and ``make qemu`` in an exported folder: the float32 image on mps2-an386 reproduces the host
+    float32 build within ARM_TOLERANCE relative on the bundled run (seed-ptheta-10, 2,000 samples), and the
+    emulator counts the instructions of each step (the Gaussian sum's first steps run all nine components)."""
+    export_library(estimator, "pi", tmp_path)
+    r = arm_check(tmp_path)
+    assert r["ok"], r["report"]
+    assert max(r["max_relative"].values()) <= ARM_TOLERANCE and r["steps"] == 2000
+    assert 500 < r["instructions_per_step"] <= r["max_instructions_per_step"] < 100_000
+    if estimator == "gsf":
+        assert r["max_instructions_per_step"] > 5 * 1500  # nine EKFs at the start, not one
+    assert r["library"]["text"] > 1000 and r["flash_bytes"] > r["library"]["text"] and r["state_bytes"] > 100
