@@ -105,7 +105,7 @@ def c_number(x: float) -> str:
 
 def _matrix(name: str, M: np.ndarray) -> str:
     M = np.asarray(M, dtype=float)
-    rows = ", ".join("{" + ", ".join(c_number(v) for v in row) + "}" for row in M)
+    rows = ", ".join("{" + ", ".join(f"K({c_number(v)})" for v in row) + "}" for row in M)
     return f"static const pmsm_real {name}[{M.shape[0]}][{M.shape[1]}] = {{{rows}}};"
 
 
