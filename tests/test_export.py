@@ -154,3 +154,57 @@ def test_cortex_m4f_image_under_qemu_equals_the_host_float32_build(estimator, tm
     if estimator == "gsf":
         assert r["max_instructions_per_step"] > 5 * 1500  # nine EKFs at the start, not one
     assert r["library"]["text"] > 1000 and r["flash_bytes"] > r["library"]["text"] and r["state_bytes"] > 100
+
+
+def _load_script(path: str):
+    import importlib.util
+    from pathlib import Path
+
+    file = Path(__file__).resolve().parents[1] / path
+    spec = importlib.util.spec_from_file_location(file.stem, file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _block(text: str, name: str) -> str:
+    import re
+
+    m = re.search(rf"<!-- {name}:begin -->\n(.*?)\n<!-- {name}:end -->", text, re.S)
+    assert m, f"docs/export.md has no {name} block"
+    return m.group(1)
+
+
+def test_docs_tables_are_rendered_from_the_stored_measurements():
+    """docs/export.md's tables are the measurement scripts' JSON rendered, never typed: every exported pair
+    has its emulator figures and its 1,000-run closed loops, and the stored study says what the text says (the
+    double builds reproduce every run; float32 stays in the intervals without an indefinite covariance)."""
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    doc = (root / "docs" / "export.md").read_text()
+    tool = _load_script("tools/export_table.py")
+    data = json.loads((root / "docs" / "results" / "export.json").read_text())
+    arm, loop = tool.render(data)
+    assert _block(doc, "export-arm") == arm and _block(doc, "export-loop") == loop
+    assert set(data["pairs"]) == set(ESTIMATOR_EXPORTS) and data["runs"] >= 1000
+    for est, d in data["pairs"].items():
+        assert d["arm"]["ok"] and d["arm"]["instructions_per_step"] > 0, est
+        for sc, cell in d["loop"].items():
+            assert cell["double"]["same_outcomes"] and cell["double"]["max_loss_rel_diff"] < 1e-9, (est, sc)
+            f, ref = cell["float"], cell["kernels"]
+            for k in ("wrong_direction", "lost_lock"):
+                lo, hi = ref[k + "_ci95"]
+                assert lo <= f[k] / f["runs"] <= hi, (est, sc, k)
+            assert f["indefinite_runs"] == 0 and f["same_outcomes"] and f["max_loss_rel_diff"] < 3e-3, (est, sc)
+
+    # the reading of the ARM table: the Gaussian sums' first steps nearly fill (gsf) or overrun (gsf-load) 125 us
+    def share(a: dict) -> float:
+        return a["max_instructions_per_step"] / tool.CLOCK_HZ * 1e6 / tool.SAMPLE_US
+
+    assert all(share(data["pairs"][e]["arm"]) < 0.12 for e in ("ekf", "reduced-ekf", "ekf-load"))
+    assert 0.8 < share(data["pairs"]["gsf"]["arm"]) < 1.0 < share(data["pairs"]["gsf-load"]["arm_worst"])
+    speed = _load_script("benchmarks/export_speed.py")
+    stored = json.loads((root / "docs" / "results" / "export_speed.json").read_text())
+    assert _block(doc, "export-speed") == speed.render(stored)

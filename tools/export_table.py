@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.export import ESTIMATOR_EXPORTS, export_library
+from pmsm.export import ESTIMATOR_EXPORTS, default_scenario, export_library
 from pmsm.export.arm import arm_check, missing_tools
 from pmsm.export.host import build_host_library, closed_loop, plugins
 from pmsm.metrics import wilson_interval
@@ -48,11 +48,17 @@ def _outcomes(per_run: dict) -> dict:
     return out
 
 
-def measure_arm(estimator: str) -> dict:
+#: pairs measured on the emulator a second time, on a scenario that makes their step its costliest: gsf-load's
+#: bundled load-step run starts with a known angle (one component); seed-ptheta-10 starts it with nine
+ARM_WORST = {"gsf-load": "seed-ptheta-10"}
+
+
+def measure_arm(estimator: str, scenario: str | None = None) -> dict:
     with tempfile.TemporaryDirectory(prefix="pmsm-export-arm-") as tmp:
-        export_library(estimator, "pi", tmp)
+        export_library(estimator, "pi", tmp, scenario=scenario)
         r = arm_check(tmp)
     r.pop("report")
+    r["scenario"] = scenario or default_scenario(estimator)
     return r
 
 
@@ -82,9 +88,10 @@ def measure_loop(estimator: str, runs: int) -> dict:
 
 def render(data: dict) -> tuple[str, str]:
     arm_rows = [
-        "| pair | instructions / step | at 168 MHz [us] (1 instr./cycle) | share of 125 us | flash [B] | RAM [B] "
-        "(state + stack bound + libm data) | float32 image vs host float32 (max rel.) |",
-        "|---|---|---|---|---|---|---|",
+        "| pair | bundled run | instructions / step: mean, slowest | at 168 MHz [us]: mean, slowest | "
+        "slowest / 125 us | flash [B] | RAM [B] (state + stack bound + libm data) | "
+        "float32 image vs host float32 (max rel.) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     loop_rows = [
         "| pair | scenario | build | wrong dir. [95% CI] | lost lock [95% CI] | diverged | loss mean | "
@@ -92,14 +99,18 @@ def render(data: dict) -> tuple[str, str]:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for est, d in data["pairs"].items():
-        a = d.get("arm")
-        if a:
+        for a in (d.get("arm"), d.get("arm_worst")):
+            if not a:
+                continue
             us = a["instructions_per_step"] / CLOCK_HZ * 1e6
+            us_max = a["max_instructions_per_step"] / CLOCK_HZ * 1e6
             worst = max(a["max_relative"].values())
+            agree = f"{worst:.2g}" if a["ok"] else f"{worst:.2g} (left the branch, see below)"
             arm_rows.append(
-                f"| {est} + pi | {a['instructions_per_step']} | {us:.1f} | {100 * us / SAMPLE_US:.0f}% | "
+                f"| {est} + pi | {a['scenario']} | {a['instructions_per_step']}, {a['max_instructions_per_step']} | "
+                f"{us:.1f}, {us_max:.1f} | {100 * us_max / SAMPLE_US:.0f}% | "
                 f"{a['flash_bytes']} | {a['ram_bytes']} ({a['state_bytes']} + {a['stack_bound_bytes']} + "
-                f"{a['ram_bytes'] - a['state_bytes'] - a['stack_bound_bytes']}) | {worst:.2g} |"
+                f"{a['ram_bytes'] - a['state_bytes'] - a['stack_bound_bytes']}) | {agree} |"
             )
         for sc, cell in d.get("loop", {}).items():
             for build in ("kernels", "double", "float"):
@@ -146,6 +157,8 @@ def main() -> None:
             if not args.no_arm:
                 entry["arm"] = measure_arm(est)
                 print(f"  arm: {json.dumps(entry['arm'])}", flush=True)
+                if est in ARM_WORST:
+                    entry["arm_worst"] = measure_arm(est, ARM_WORST[est])
             if not args.no_loop:
                 entry["loop"] = measure_loop(est, args.runs)
             args.json.parent.mkdir(parents=True, exist_ok=True)

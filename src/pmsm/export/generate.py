@@ -58,7 +58,7 @@ _BANK_FIELDS = (
     "    pmsm_real P[GSF_M * GSF_N * GSF_N]; /* component covariances, row-major */\n"
     "    pmsm_real w[GSF_M];                 /* weights */\n"
     "    unsigned char alive[GSF_M];         /* pruned components are dead for good */\n"
-    "    long count;                         /* steps, for the merge period */\n"
+    "    unsigned long count;                /* steps, for the merge period (wraps harmlessly) */\n"
 )
 
 ESTIMATOR_EXPORTS: dict[str, EstimatorExport] = {

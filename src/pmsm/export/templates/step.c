@@ -17,7 +17,7 @@ pmsm_real pmsm_observe(pmsm_state *s, const pmsm_real y[2])
     else
         nis = est_update(s, s->u, y);
     s->nis = nis;
-    s->k += 1;
+    if (s->k != (unsigned long)-1) s->k += 1; /* saturates: k = 0 stays the first sample only */
     return nis;
 }
 
