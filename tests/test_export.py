@@ -208,3 +208,20 @@ def test_docs_tables_are_rendered_from_the_stored_measurements():
     speed = _load_script("benchmarks/export_speed.py")
     stored = json.loads((root / "docs" / "results" / "export_speed.json").read_text())
     assert _block(doc, "export-speed") == speed.render(stored)
+
+
+@pytest.mark.parametrize("kind", ["circle", "box"])
+def test_the_drive_configuration_is_compiled_in(kind, tmp_path):
+    """``--config`` with a 2.5 V limit that the bundled run reaches: the exported constants are that drive's,
+    and the double build (``make check``) still matches the kernels where the limit clips the command."""
+    cfg = tmp_path / "drive.json"
+    cfg.write_text(f'{{"limit": {{"kind": "{kind}", "u_max": 2.5}}, "motor": {{"Rs": 0.3}}}}')
+    out = tmp_path / "lib"
+    main(["export", "--estimator", "ekf", "--config", str(cfg), "--out", str(out)])
+    source = (out / "pmsm_drive.c").read_text()
+    assert "#define U_MAX K(2.5)" in source and f"#define LIMIT_BOX {int(kind == 'box')}" in source
+    ref = np.loadtxt(out / "reference.csv", delimiter=",", skiprows=1)
+    size = np.abs(ref[:, :2]).max(axis=1) if kind == "box" else np.hypot(ref[:, 0], ref[:, 1])
+    assert np.sum(np.abs(size - 2.5) < 1e-12) > 0  # the limit clips some commands
+    done = subprocess.run(["make", "-s", "check"], cwd=out, capture_output=True, text=True)
+    assert done.returncode == 0 and "tolerance 1e-09 relative: ok" in done.stdout, done.stdout + done.stderr
