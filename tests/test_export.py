@@ -15,6 +15,7 @@ and on an emulated Cortex-M4F.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 
 import numpy as np
@@ -23,7 +24,7 @@ import pytest
 from pmsm.cli import main
 from pmsm.export import ARM_TOLERANCE, ESTIMATOR_EXPORTS, export_library
 from pmsm.export.arm import APT_PACKAGES, arm_check, missing_tools
-from pmsm.export.host import build_host_library, compiler, replay
+from pmsm.export.host import CHECK_FLAGS, build_host_library, compiler, replay
 from pmsm.scenarios import get_scenario
 from pmsm.simulation import simulate
 
@@ -64,6 +65,19 @@ def test_double_build_replays_the_kernels_run(estimator, tmp_path):
     assert np.abs(got["u"]).max() > 1.0 and np.ptp(xh[:, 3]) > 3.0  # a real run: voltages, a turning rotor
 
 
+@pytest.mark.parametrize("estimator", list(ESTIMATOR_EXPORTS))
+def test_float32_build_does_single_precision_arithmetic_only(estimator, tmp_path):
+    """The float32 build compiles with -Wdouble-promotion -Wconversion as errors: no literal or call promotes
+    an expression to double (which a Cortex-M4F would emulate in software, some hundred cycles each)."""
+    strict = (*CHECK_FLAGS, "-Wdouble-promotion", "-Wfloat-conversion", "-Wconversion")
+    lib = build_host_library(estimator, "pi", tmp_path, real="float", flags=strict)
+    assert lib.path.is_file()
+
+
+_NO_MAKE = pytest.mark.skipif(shutil.which("make") is None, reason="the exported Makefile needs make")
+
+
+@_NO_MAKE
 def test_cli_writes_a_library_that_checks_itself_from_a_shell(tmp_path):
     """``pmsm export`` then ``make check``: the example binary reads the bundled run's CSV on stdin and its
     double build matches the reference written by pmsm (the shell path of the check above)."""
@@ -210,6 +224,7 @@ def test_docs_tables_are_rendered_from_the_stored_measurements():
     assert _block(doc, "export-speed") == speed.render(stored)
 
 
+@_NO_MAKE
 @pytest.mark.parametrize("kind", ["circle", "box"])
 def test_the_drive_configuration_is_compiled_in(kind, tmp_path):
     """``--config`` with a 2.5 V limit that the bundled run reaches: the exported constants are that drive's,
