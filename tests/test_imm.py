@@ -109,3 +109,19 @@ def test_bad_imm_options_are_refused_in_one_line(options, message):
     with pytest.raises(ValueError, match=message) as e:
         make_params(DriveConfig(), **options)
     assert "\n" not in str(e.value)
+
+
+def test_imm_costs_less_than_ekf_load_without_a_load_and_follows_a_step_better():
+    """What the IMM is for, on the tuning seed (1000, where its defaults were chosen; 20 runs, PI): without a
+    load it pays less than half of what the single random walk of ekf-load pays, and after a 0.5 N m step it
+    follows the load with a lower loss still (its tuning runs: 405 and 1,611; ekf-load at seed 0, 50 runs:
+    1,570 and 2,749)."""
+    from pmsm.simulation import run_study
+
+    def loss(scenario, estimator):
+        r = run_study(scenario, estimator=estimator, controller="pi", runs=20, seed=1000, threads=2)
+        assert r.per_run["wrong_direction"].sum() == 0
+        return r.summary["loss_mean"]
+
+    assert loss("seed-ptheta-0.01", "ekf-imm") < 0.5 * loss("seed-ptheta-0.01", "ekf-load")
+    assert loss("load-step", "ekf-imm") < 0.8 * loss("load-step", "ekf-load")

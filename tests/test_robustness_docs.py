@@ -202,7 +202,14 @@ def test_main_job_time_is_the_stored_one():
     wall = sum(r["wall_s"] for r in cells if r["controller"] == "pi" and r["estimator"] in ("ekf", "gsf"))
     n = sum(1 for r in cells if r["controller"] == "pi" and r["estimator"] in ("ekf", "gsf"))
     text = _flat(README.read_text())
-    assert f"Its {n} cells are the PI rows" in text and f"they took {wall:.0f} s of computing" in text
+    from pmsm.scenarios import SCENARIOS
+
+    stored = {r["scenario"] for r in cells}
+    added = sorted(s for s in SCENARIOS if s not in stored)
+    assert f"It has {2 * len(SCENARIOS)} cells. {n} of them are the PI rows" in text
+    assert f"they took {wall:.0f} s of computing" in text
+    assert f"The other {2 * len(added)} are the five scenarios added since" in text
+    assert ", ".join(f"`{s}`" for s in added) in text
 
 
 def test_reading_quotes_the_rare_event_cells():
