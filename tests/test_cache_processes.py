@@ -115,3 +115,22 @@ def test_every_plant_run_together_equals_its_cell_alone(tmp_path):
     _pmsm(env, "study", "run", str(_plants_study(tmp_path / "all.toml", list(PLANTS))), "--out", str(both),
           "--threads", "1")  # fmt: skip
     _assert_same({k: v for s in singles for k, v in s.items()}, _rows(both))
+
+
+def test_the_stored_studies_rerun_from_an_empty_cache_as_docs_say():
+    """docs/architecture.md's account of the reruns is what `pmsm study diff --json` recorded."""
+    import json
+
+    root = Path(__file__).resolve().parents[1]
+    record = json.loads((root / "docs/results/cache_reruns.json").read_text())
+    baseline, salient = (r["diff"] for r in record["reruns"])
+    extra = {"column lost_lock only in the first", "column lost_lock_s only in the first"}
+    assert baseline["cells"] == 9 and all(set(v) == extra for v in baseline["differ"].values())
+    assert len(baseline["differ"]) == 9  # every cell: only the columns the stored store predates
+    assert len(salient["identical"]) == 15 and not salient["differ"]
+    assert all(c.startswith("salient__") for c in salient["identical"])
+    hyper = json.loads((root / "docs/results/hyperstate.json").read_text())["closed_loop"]
+    by = {(r["scenario"], r["controller"]): r["loss_mean"] for r in hyper}
+    assert all(by[(s, "dual-h")] != by[(s, "dual-h34")] for s in ("seed-ptheta-1", "seed-ptheta-10"))
+    text = (root / "docs/architecture.md").read_text()
+    assert "all 9 cells identical in every column both stores hold" in text and "15 `salient` cells" in text

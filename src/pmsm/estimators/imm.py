@@ -7,7 +7,7 @@ noise into the speed estimate where there is no load at all (docs/load.md: the r
 stretches and jumps when the machine it drives changes its work. The interacting multiple-model filter
 (Blom and Bar-Shalom, "The interacting multiple model algorithm for systems with Markovian switching
 coefficients", IEEE TAC 33(8), 1988; Bar-Shalom, Li and Kirubarajan, "Estimation with Applications to
-Tracking and Navigation", Wiley 2001, section 11.6) runs one load-aware EKF per *mode* of the load, here two:
+Tracking and Navigation", Wiley 2001, on the IMM estimator) runs one load-aware EKF per *mode* of the load, here two:
 
 - *slow*: the load's random walk of variance ``q_slow`` per sample (nearly constant);
 - *fast*: variance ``q_fast`` (a jump under way),
