@@ -17,6 +17,10 @@ plug-ins' ``NamedTuple`` parameters, hence threads.) Run ``i`` draws all its ran
 streams keyed by ``(seed, i)`` (:mod:`pmsm.rng`), so results do not depend on batch size, chunking or
 threads. No trajectory is kept in a batch: each run accumulates its metrics (:data:`METRICS`) as it
 goes. A run whose truth, belief or covariance becomes non-finite stops there and is flagged ``diverged``.
+
+The single-run loop is made of the step's pieces (:func:`loop_parts`: the start of a run, the advance from
+``u_t`` to the update with ``y_{t+1}``, the metrics of a step and of the run), compiled per plant, estimator
+and sensor; a loop stepped from outside, one sample per call (:mod:`pmsm.gym`), is made of the same pieces.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from pmsm.sensor import measure, measure_ideal
 from pmsm.transforms import wrap_angle
 
 __all__ = [
+    "ACC",
+    "ACC_ZERO",
     "BLOCK",
     "LOCK_ANGLE",
     "LOCK_MIN_S",
@@ -46,8 +52,11 @@ __all__ = [
     "METRICS",
     "TRAJECTORY",
     "Kernels",
+    "LoopParts",
     "LoopSpec",
+    "diverging",
     "kernels",
+    "loop_parts",
     "offline_kernel",
     "run_parallel",
 ]
@@ -119,23 +128,169 @@ def kernels(spec: LoopSpec) -> Kernels:
 _KERNELS: dict[tuple, Kernels] = {}
 
 
+#: A run's metric accumulators (:class:`LoopParts`), summed over steps ``t = 1..N`` (``J_u`` over ``t = 0..N-1``),
+#: all float64 (the counts are exact): a loop stepped from outside (:mod:`pmsm.gym`) keeps them between calls.
+ACC = ("J_w", "J_u", "se_w", "se_th", "s_nees", "n_nees", "s_nis", "tail", "ref_tail", "lock_run", "lock_steps")
+
+
+class LoopParts(NamedTuple):
+    """The compiled pieces of one closed loop's step, shared by :func:`kernels`' ``run_one`` and by loops
+    stepped from outside (:mod:`pmsm.gym`), so both do the same arithmetic in the same order.
+
+    ``start(sp, ep, x0, P0, F0, st, est_st, z, x, y, xh, Ph) -> ws``: the true ``x_0 ~ N(x0, F0 F0')`` (theta
+    wrapped) and ``y_0`` from the plant stream ``st``, then the estimator's ``x(0|0)`` and work ``ws``.
+    ``advance(pp, sp, ap, ep, ws, st, z, x, x_next, y, u, ua, u_prev, xh, Ph, T_L) -> NIS``: the limited ``u_t``
+    delivered by the inverter (delay, dead time), the plant to ``x_{t+1}``, the sensor's ``y_{t+1}``, the
+    estimator's update. The metrics accumulate in a tuple of :data:`ACC` (kept in registers; :data:`ACC_ZERO` at
+    the start): ``count_input(acc, u) -> acc`` counts ``u_t`` in ``J_u``, ``accumulate(acc, x, xh, Ph, err, L, wv,
+    nis, omega_bar, t, tail_start, lock_start, lock_min) -> acc`` step ``t``'s metrics, and ``finish(acc, out, t,
+    diverged, tail_start, lock_min, dt)`` writes the :data:`METRICS` row.
+    """
+
+    start: object
+    advance: object
+    count_input: object
+    accumulate: object
+    finish: object
+    n_noise: int  # normals drawn per step (at least 6)
+
+
+def loop_parts(plant: Plant, estimator: Estimator, ideal_sensor: bool) -> LoopParts:
+    """Compile (cached per process) the pieces of a closed loop's step for one plant, estimator and sensor."""
+    key = (plant.step, plant.n_noise, estimator.init, estimator.step, estimator.nees_start, estimator.covariance)
+    key += (ideal_sensor,)
+    if key not in _PARTS:
+        _PARTS[key] = _compile_parts(plant, estimator, ideal_sensor)
+    return _PARTS[key]
+
+
+_PARTS: dict[tuple, LoopParts] = {}
+
+
+def _compile_parts(plant: Plant, estimator: Estimator, ideal_sensor: bool) -> LoopParts:
+    plant_step = plant.step
+    est_init = estimator.init
+    est_step = estimator.step
+    nees_start = estimator.nees_start
+    has_cov = estimator.covariance
+    sense = measure_ideal if ideal_sensor else measure
+
+    @inline_kernel
+    def start(sp, ep, x0, P0, F0, st, est_st, z, x, y, xh, Ph):
+        normals(st, z[:6])
+        for i in range(4):
+            x[i] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
+        x[3] = wrap_angle(x[3])
+        sense(sp, x, z[4:6], y)
+        return est_init(ep, x0, P0, y, xh, Ph, est_st)
+
+    @inline_kernel
+    def advance(pp, sp, ap, ep, ws, st, z, x, x_next, y, u, ua, u_prev, xh, Ph, T_L):
+        normals(st, z)
+        if ap.delay > 0:
+            ua[0] = u_prev[0]
+            ua[1] = u_prev[1]
+            u_prev[0] = u[0]
+            u_prev[1] = u[1]
+        else:
+            ua[0] = u[0]
+            ua[1] = u[1]
+        if ap.U_dt > 0.0:
+            e0, e1 = dead_time_error(ap.U_dt, x[0], x[1])
+            ua[0] += e0
+            ua[1] += e1
+        plant_step(pp, x, ua, T_L, z, x_next)
+        for i in range(3):
+            x[i] = x_next[i]
+        x[3] = wrap_angle(x_next[3])
+        sense(sp, x, z[4:6], y)
+        return est_step(ep, xh, Ph, ws, u, y)
+
+    @inline_kernel
+    def accumulate(acc, x, xh, Ph, err, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min):
+        J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
+        dw = x[2] - omega_bar
+        J_w += dw * dw
+        for i in range(4):
+            err[i] = xh[i] - x[i]
+        err[3] = wrap_angle(err[3])
+        se_w += err[2] * err[2]
+        se_th += err[3] * err[3]
+        if has_cov:
+            q = chol_solve_quad(Ph, err, nees_start, L, wv)
+            if math.isfinite(q):
+                s_nees += q
+                n_nees += 1.0
+        s_nis += nis
+        if t >= tail_start:
+            tail += x[2]
+            ref_tail += omega_bar
+        if t > lock_start and abs(err[3]) > LOCK_ANGLE:
+            lock_run += 1.0
+        else:
+            if lock_run >= lock_min:
+                lock_steps += lock_run
+            lock_run = 0.0
+        return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
+
+    return LoopParts(start, advance, count_input, accumulate, _finish, max(plant.n_noise, 6))
+
+
+@inline_kernel
+def diverging(x, xh, Ph, u) -> bool:
+    """Whether the truth ``x``, the belief ``xh, Ph`` or the input ``u`` holds a non-finite value (a run stops)."""
+    chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
+    for i in range(4):
+        chk += Ph[i, i] + Ph[i, 3]
+    return not math.isfinite(chk + u[0] + u[1])
+
+
+#: The accumulators (:data:`ACC`) of a run that has not started.
+ACC_ZERO = (0.0,) * len(ACC)
+
+
+@inline_kernel
+def count_input(acc, u):
+    """``acc`` with the input ``u_t`` counted in ``J_u``."""
+    J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
+    J_u += u[0] * u[0] + u[1] * u[1]
+    return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
+
+
+@inline_kernel
+def _finish(acc, out, t, diverged, tail_start, lock_min, dt) -> None:
+    lock_run, lock_steps = acc[9], acc[10]
+    if lock_run >= lock_min:
+        lock_steps += lock_run
+    n_ok = t - 1 if diverged else t  # the sums hold steps 1..n_ok
+    n = max(n_ok, 1)
+    tail_n = max(n_ok - tail_start + 1, 1) if n_ok >= tail_start else 1
+    out[0] = acc[0]
+    out[1] = acc[1]
+    out[2] = math.sqrt(acc[2] / n)
+    out[3] = math.sqrt(acc[3] / n)
+    out[4] = acc[4] / acc[5] if acc[5] > 0 else math.nan
+    out[5] = acc[6] / n
+    out[6] = acc[7] / tail_n
+    out[7] = 1.0 if (not diverged and out[6] * acc[8] < 0.0) else 0.0
+    out[8] = 1.0 if diverged else 0.0
+    out[9] = t
+    out[10] = 1.0 if lock_steps > 0 else 0.0
+    out[11] = lock_steps * dt
+
+
 def _compile(spec: LoopSpec) -> Kernels:
-    plant_step = spec.plant.step
-    n_noise = spec.plant.n_noise
-    est_init = spec.estimator.init
-    est_step = spec.estimator.step
+    parts = loop_parts(spec.plant, spec.estimator, spec.ideal_sensor)
+    start, advance, count_input, accumulate, finish, n_z = parts
     est_aux = spec.estimator.aux
-    nees_start = spec.estimator.nees_start
-    has_cov = spec.estimator.covariance
     ctrl_init = spec.controller.init
     ctrl_step = spec.controller.step
     n_aux = len(AUX)
-    sense = measure_ideal if spec.ideal_sensor else measure
 
     @kernel
     def run_one(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out, traj, record):
         st = new_stream(seed, run, PLANT)
-        z = np.empty(max(n_noise, 6))
+        z = np.empty(n_z)
         x = np.empty(4)
         x_next = np.empty(4)
         y = np.empty(2)
@@ -148,29 +303,13 @@ def _compile(spec: LoopSpec) -> Kernels:
         L = np.empty((4, 4))
         wv = np.empty(4)
         aux = np.full(n_aux, np.nan)
+        acc = ACC_ZERO
         co = ap.co
-        # truth x_0 ~ N(x0, P0) and the first sample y_0
-        normals(st, z[:6])
-        for i in range(4):
-            x[i] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
-        x[3] = wrap_angle(x[3])
-        sense(sp, x, z[4:6], y)
-        ew = est_init(ep, x0, P0, y, xh, Ph, new_stream(seed, run, ESTIMATOR))
+        ew = start(sp, ep, x0, P0, F0, st, new_stream(seed, run, ESTIMATOR), z, x, y, xh, Ph)
         ctrl_init(cp, cw)
-        J_w = 0.0
-        J_u = 0.0
-        se_w = 0.0
-        se_th = 0.0
-        s_nees = 0.0
-        n_nees = 0
-        s_nis = 0.0
-        tail = 0.0
-        ref_tail = 0.0
         tail_start = n_steps - n_steps // 4
         lock_start = round(LOCK_START_S / co.dt)
         lock_min = round(LOCK_MIN_S / co.dt)
-        lock_run = 0  # length of the current episode of |theta error| > pi/2
-        lock_steps = 0  # steps in episodes of at least lock_min
         nis = math.nan
         diverged = False
         t = 0
@@ -180,76 +319,18 @@ def _compile(spec: LoopSpec) -> Kernels:
             if record:
                 est_aux(ep, ew, aux)
                 _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y, ref[t], load[t], aux)
-            J_u += u[0] * u[0] + u[1] * u[1]
-            normals(st, z)
-            if ap.delay > 0:
-                ua[0] = u_prev[0]
-                ua[1] = u_prev[1]
-                u_prev[0] = u[0]
-                u_prev[1] = u[1]
-            else:
-                ua[0] = u[0]
-                ua[1] = u[1]
-            if ap.U_dt > 0.0:
-                e0, e1 = dead_time_error(ap.U_dt, x[0], x[1])
-                ua[0] += e0
-                ua[1] += e1
-            plant_step(pp, x, ua, load[t], z, x_next)
-            for i in range(3):
-                x[i] = x_next[i]
-            x[3] = wrap_angle(x_next[3])
-            sense(sp, x, z[4:6], y)
-            nis = est_step(ep, xh, Ph, ew, u, y)
+            acc = count_input(acc, u)
+            nis = advance(pp, sp, ap, ep, ew, st, z, x, x_next, y, u, ua, u_prev, xh, Ph, load[t])
             t += 1
-            chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
-            for i in range(4):
-                chk += Ph[i, i] + Ph[i, 3]
-            if not math.isfinite(chk + u[0] + u[1]):
+            if diverging(x, xh, Ph, u):
                 diverged = True
                 break
-            dw = x[2] - ref[t]
-            J_w += dw * dw
-            for i in range(4):
-                err[i] = xh[i] - x[i]
-            err[3] = wrap_angle(err[3])
-            se_w += err[2] * err[2]
-            se_th += err[3] * err[3]
-            if has_cov:
-                q = chol_solve_quad(Ph, err, nees_start, L, wv)
-                if math.isfinite(q):
-                    s_nees += q
-                    n_nees += 1
-            s_nis += nis
-            if t >= tail_start:
-                tail += x[2]
-                ref_tail += ref[t]
-            if t > lock_start and abs(err[3]) > LOCK_ANGLE:
-                lock_run += 1
-            else:
-                if lock_run >= lock_min:
-                    lock_steps += lock_run
-                lock_run = 0
-        if lock_run >= lock_min:
-            lock_steps += lock_run
+            acc = accumulate(acc, x, xh, Ph, err, L, wv, nis, ref[t], t, tail_start, lock_start, lock_min)
         if record:
             u[:] = math.nan
             est_aux(ep, ew, aux)
             _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y, ref[t], math.nan, aux)
-        n_ok = t - 1 if diverged else t  # the sums hold steps 1..n_ok
-        n = max(n_ok, 1)
-        tail_n = max(n_ok - tail_start + 1, 1) if n_ok >= tail_start else 1
-        out[0] = J_w
-        out[1] = J_u
-        out[2] = math.sqrt(se_w / n)
-        out[3] = math.sqrt(se_th / n)
-        out[4] = s_nees / n_nees if n_nees > 0 else math.nan
-        out[5] = s_nis / n
-        out[6] = tail / tail_n
-        out[7] = 1.0 if (not diverged and out[6] * ref_tail < 0.0) else 0.0
-        out[8] = 1.0 if diverged else 0.0
-        out[9] = t
-        out[10] = 1.0 if lock_steps > 0 else 0.0
-        out[11] = lock_steps * co.dt
+        finish(acc, out, t, diverged, tail_start, lock_min, co.dt)
 
     @kernel(nogil=True)
     def run_batch(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):

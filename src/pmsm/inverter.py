@@ -17,7 +17,7 @@ import numpy as np
 from pmsm.jit import inline_kernel
 from pmsm.params import Coeffs
 
-__all__ = ["ActuatorParams", "dead_time_error", "limit", "saturate"]
+__all__ = ["ActuatorParams", "dead_time_error", "limit", "limit_dq", "saturate"]
 
 
 @inline_kernel
@@ -31,6 +31,14 @@ def limit(co: Coeffs, u_alpha: float, u_beta: float) -> tuple[float, float]:
         f = m / math.sqrt(r2)
         return u_alpha * f, u_beta * f
     return u_alpha, u_beta
+
+
+@inline_kernel
+def limit_dq(co: Coeffs, c: float, s: float, u_d: float, u_q: float) -> tuple[float, float]:
+    """The alpha-beta voltage of ``u_d, u_q`` given in the frame at the angle whose cosine and sine are ``c, s``
+    (the inverse Park transform), within the limit (:func:`limit`). The last stage of the PI cascade, and how an
+    agent's d-q action becomes a voltage (:mod:`pmsm.gym`)."""
+    return limit(co, c * u_d - s * u_q, s * u_d + c * u_q)
 
 
 @inline_kernel

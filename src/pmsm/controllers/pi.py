@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.inverter import limit
+from pmsm.inverter import limit_dq
 from pmsm.jit import inline_kernel, kernel
 from pmsm.params import Coeffs, DriveConfig, coeffs
 from pmsm.plugins import Controller
@@ -45,7 +45,7 @@ def make_params(
 
 
 @inline_kernel
-def pi_law_sc(
+def pi_dq(
     p: PIParams,
     S0: float,
     S1: float,
@@ -57,8 +57,8 @@ def pi_law_sc(
     s: float,
     omega_bar: float,
 ) -> tuple[float, float, float, float, float]:
-    """One step of the cascade on scalars (``c, s`` the cosine and sine of the angle): returns the updated
-    running sums ``S_omega, S_d, S_q`` and the limited ``u_alpha, u_beta``."""
+    """The cascade's d-q voltage on scalars (``c, s`` the cosine and sine of the angle): returns the updated
+    running sums ``S_omega, S_d, S_q`` and ``u_d, u_q`` [V] before the inverse Park transform and the limit."""
     co = p.co
     i_d = c * i_alpha + s * i_beta
     i_q = -s * i_alpha + c * i_beta
@@ -73,7 +73,26 @@ def pi_law_sc(
     u_q = p.Pu * eps_q + p.Iu * S2
     u_d -= omega * co.Lq * i_q_ref
     u_q += omega * co.Psi_pm
-    u_a, u_b = limit(co, c * u_d - s * u_q, s * u_d + c * u_q)
+    return S0, S1, S2, u_d, u_q
+
+
+@inline_kernel
+def pi_law_sc(
+    p: PIParams,
+    S0: float,
+    S1: float,
+    S2: float,
+    i_alpha: float,
+    i_beta: float,
+    omega: float,
+    c: float,
+    s: float,
+    omega_bar: float,
+) -> tuple[float, float, float, float, float]:
+    """One step of the cascade on scalars (``c, s`` the cosine and sine of the angle): returns the updated
+    running sums ``S_omega, S_d, S_q`` and the limited ``u_alpha, u_beta``."""
+    S0, S1, S2, u_d, u_q = pi_dq(p, S0, S1, S2, i_alpha, i_beta, omega, c, s, omega_bar)
+    u_a, u_b = limit_dq(p.co, c, s, u_d, u_q)
     return S0, S1, S2, u_a, u_b
 
 
