@@ -49,7 +49,7 @@ def test_scenarios_lists_everything(capsys):
         expected += [f"  {name:<18} {desc}" for name, desc in described.items()]
     assert out.splitlines() == expected
     assert len(expected) == 4 + len(SCENARIOS) + len(ESTIMATORS) + len(CONTROLLERS) + len(PLANTS)
-    assert len(SCENARIOS) == 13 and len(ESTIMATORS) >= 8 and len(CONTROLLERS) == 7 and len(PLANTS) == 3
+    assert len(SCENARIOS) == 13 and len(ESTIMATORS) >= 8 and len(CONTROLLERS) == 8 and len(PLANTS) == 3
 
 
 def test_version(capsys):

@@ -103,3 +103,20 @@ def test_controllers_figures(root, monkeypatch, capsys):
     assert "| seed-ptheta-10 | 2 | dual |" in text
     run_example("controllers_figures.py", *argv, monkeypatch=monkeypatch)
     assert capsys.readouterr().out.count(": stored") == 4  # a second run reads every part back
+
+
+def test_gym_policy(root, monkeypatch, capsys):
+    pytest.importorskip("gymnasium")
+    shutil.copy(ROOT / "docs" / "gym.md", root / "docs" / "gym.md")
+    argv = ("--iterations", "2", "--population", "4", "--runs", "2", "--horizon", "0.01", "--eval-runs", "3",
+            "--eval-horizon", "0.05", "--root", str(root))  # fmt: skip
+    run_example("gym_policy.py", *argv, monkeypatch=monkeypatch)
+    data = json.loads((root / "docs/results/gym_policy.json").read_text())
+    assert [h["iteration"] for h in data["history"]] == [0, 1]
+    assert data["controllers"]["pi"]["runs"] == data["controllers"]["linear"]["runs"] == 3
+    assert data["paired"]["runs"] == 3 and "| linear | 3 |" in capsys.readouterr().out
+    assert "| linear | 3 |" in (root / "docs/gym.md").read_text()
+    from pmsm.controllers.linear import load_policy
+
+    pol = load_policy(root / "src/pmsm/controllers/linear_policy.json")
+    assert pol["W"].shape == (2, 9) and pol["trained"]["population"] == 4

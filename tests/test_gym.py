@@ -319,3 +319,89 @@ def test_importing_pmsm_does_not_import_gymnasium():
     code = "import sys, pmsm, pmsm.simulation, pmsm.engine; print('gymnasium' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "False"
+
+
+# --- the learned policy as a controller (pmsm.controllers.linear) ---------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory):
+    from pmsm.controllers.linear import save_policy
+
+    rng = np.random.default_rng(3)
+    W = rng.normal(0.0, 0.05, size=(2, 9))
+    W[1, 8] = 0.6  # u_q follows the request, against the speed estimate and i_q: a crude P controller
+    W[1, 2] = -0.6
+    W[1, 1] = -0.2
+    W[0, 0] = -0.2
+    path = tmp_path_factory.mktemp("policy") / "policy.json"
+    save_policy(path, W, np.array([0.0, 0.001]), action_scale=100.0, trained={"by": "tests/test_gym.py"})
+    return path
+
+
+def test_the_linear_controllers_runs_are_the_policys_episodes_bit_for_bit(policy_file):
+    """``linear`` in the engine and the same policy acting on the environment's float32 observations: the same
+    run, truth and metrics bit for bit."""
+    from pmsm.controllers.linear import linear_action, load_policy
+
+    pol = load_policy(policy_file)
+    tr = simulate("inverter", controller="linear", controller_options={"weights": str(policy_file)}, seed=2, run=7,
+                  horizon_s=H)  # fmt: skip
+    env = PMSMEnv("inverter", "ekf", horizon_s=H, action_scale=pol["action_scale"])
+    obs, info = env.reset(seed=2, options={"run": 7})
+    states, a, done = [info["state"]], np.empty(2), False
+    while not done:
+        linear_action(pol["W"], pol["b"], obs.astype(np.float64), a)
+        obs, _, term, trunc, info = env.step(a)
+        states.append(info["state"])
+        done = term or trunc
+    d = tr.data
+    np.testing.assert_array_equal(np.array(states), np.column_stack([d[c] for c in ("i_alpha", "i_beta", "omega",
+                                                                                      "theta")]))  # fmt: skip
+    np.testing.assert_array_equal([info["metrics"][k] for k in METRICS], [tr.metrics[k] for k in METRICS])
+    assert np.abs(d["u_alpha"][:-1]).max() > 1.0  # the policy acts
+
+
+def test_the_linear_controller_runs_in_a_study_with_its_default_weights():
+    from pmsm.controllers.linear import DEFAULT_WEIGHTS, load_policy
+    from pmsm.simulation import run_study
+
+    pol = load_policy(DEFAULT_WEIGHTS)
+    assert pol["trained"]["by"].startswith("examples/gym_policy.py") and pol["observe"] == "belief"
+    res = run_study("seed-ptheta-1", controller="linear", runs=4, horizon_s=0.05, seed=0)
+    same = run_study(
+        "seed-ptheta-1", controller="linear", controller_options={"weights": str(DEFAULT_WEIGHTS)}, runs=4,
+        horizon_s=0.05, seed=0,
+    )  # fmt: skip
+    np.testing.assert_array_equal(res.per_run["loss"], same.per_run["loss"])
+    assert np.isfinite(res.per_run["loss"]).all() and res.summary["diverged"] == 0
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("{", r" is not JSON \(Expecting property name enclosed in double quotes at line 1\); write it with "),
+        ('{"format": "other"}', r" is not a pmsm-linear-policy file of version 1; write it with save_policy$"),
+        (None, r": W must be 2 x 9 and b 2 numbers, got \(2, 3\) and \(2,\)$"),
+        ("features", r": features must be \['i_d_hat', .*\] for observe='belief', preview=0$"),
+    ],
+)
+def test_a_bad_policy_file_is_one_line(tmp_path, policy_file, content, message):
+    import json
+    import re
+
+    from pmsm.controllers.linear import make_params
+
+    path = tmp_path / "bad.json"
+    data = json.loads(policy_file.read_text())
+    if content is None:
+        data["W"] = [[0.0] * 3] * 2
+        content = json.dumps(data)
+    elif content == "features":
+        data["features"] = data["features"][::-1]
+        content = json.dumps(data)
+    path.write_text(content)
+    with pytest.raises(ValueError, match=rf"^linear policy file {re.escape(str(path))}{message}"):
+        make_params(DriveConfig(), weights=path)
+    with pytest.raises(ValueError, match=r"^cannot read linear policy file nowhere.json: No such file"):
+        make_params(DriveConfig(), weights="nowhere.json")

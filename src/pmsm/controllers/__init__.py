@@ -52,6 +52,10 @@ CONTROLLERS: Registry[Controller] = Registry(
         ),
         "dual-h": ("dual on the hyper-state [x_hat, P33, P44] (Conjecture 1)", _dual_on_hyperstate(False)),
         "dual-h34": ("dual on the hyper-state [x_hat, P33, P44, P34] (Conjecture 1)", _dual_on_hyperstate(True)),
+        "linear": (
+            "a linear policy on the learning environment's observation (pmsm.gym), weights from a file: weights=FILE",
+            "pmsm.controllers.linear:LINEAR",
+        ),
     },
 )
 
