@@ -71,9 +71,10 @@ ENV_IDS = {"pmsm/Sensorless-v0": "belief", "pmsm/Oracle-v0": "true"}
 _MAX_PREVIEW = 10_000
 _MAX_ENVS = 1 << 20
 
-# per-run state, float64 columns: truth x, reading y, belief xh, Ph, the delayed command, the metric sums, NIS
+# per-run state, float64 columns: truth x, reading y, belief xh, Ph, the delayed command, the metric sums, frame
 _X, _Y, _XH, _PH, _UP, _ACC = 0, 4, 6, 10, 26, 28
-_NF = _ACC + len(ACC)
+_CS = _ACC + len(ACC)  # the cosine and sine of the last observation's angle
+_NF = _CS + 2
 # int64 columns: steps done, run index, status, study seed, run stride
 _T, _RUN, _STATUS, _SEED, _STRIDE = 0, 1, 2, 3, 4
 _NI = 5
@@ -115,6 +116,15 @@ def _store_run(F, i, x, y, xh, Ph, up):
 
 
 @inline_kernel
+def _emit(OBS, F, i, ob, x, xh, Ph, ref, t, belief, n_preview, lo, hi) -> None:
+    """Run ``i``'s observation into its row of ``OBS`` (through a scratch row: no view per run and step), and the
+    cosine and sine of its angle into ``F`` (the frame of the next action)."""
+    F[i, _CS], F[i, _CS + 1] = write_observation(ob, x, xh, Ph, ref, t, belief, n_preview, lo, hi)
+    for k in range(ob.shape[0]):
+        OBS[i, k] = ob[k]
+
+
+@inline_kernel
 def _load_acc(F, i):
     """Run ``i``'s metric accumulators (:data:`pmsm.engine.ACC`) as the engine's tuple."""
     a = _ACC
@@ -138,8 +148,10 @@ def _compile_env(parts):
         z, x, y, xh, Ph, up = scr[0], scr[1], scr[3], scr[4], scr[5], scr[6]
         seed = I[i, _SEED]
         run = I[i, _RUN]
-        ST[i, 0] = stream_key(seed, run, PLANT)
-        ws = start(sp, ep, x0, P0, F0, ST[i], new_stream(seed, run, ESTIMATOR), z, x, y, xh, Ph)
+        st = scr[12]
+        st[0] = stream_key(seed, run, PLANT)
+        ws = start(sp, ep, x0, P0, F0, st, new_stream(seed, run, ESTIMATOR), z, x, y, xh, Ph)
+        ST[i] = st[0]
         up[:] = 0.0
         _store_run(F, i, x, y, xh, Ph, up)
         _store_acc(F, i, ACC_ZERO)
@@ -159,12 +171,12 @@ def _compile_env(parts):
     def reset_some(P, F, I, ST, W, mask, scr, OBS):
         """Runs where ``mask`` from their start (their next run where one had begun); their observations."""
         ref, belief, n_preview, lo, hi = P[7], P[10], P[11], P[14], P[15]
-        x, y, xh, Ph, up = scr[1], scr[3], scr[4], scr[5], scr[6]
+        x, y, xh, Ph, up, ob = scr[1], scr[3], scr[4], scr[5], scr[6], scr[13]
         for i in range(F.shape[0]):
             if mask[i]:
                 W[i] = begin(P, F, I, ST, i, scr)
                 _load_run(F, i, x, y, xh, Ph, up)
-                write_observation(OBS[i], x, xh, Ph, ref, 0, belief, n_preview, lo, hi)
+                _emit(OBS, F, i, ob, x, xh, Ph, ref, 0, belief, n_preview, lo, hi)
 
     @kernel(nogil=True)
     def step(P, F, I, ST, W, A, mode, lo_i, hi_i, scr, OBS, R, FL, FIN, MET):
@@ -173,7 +185,7 @@ def _compile_env(parts):
         disabled; nothing stepped)."""
         pp, sp, ap, ep, ref, load, n_steps = P[0], P[1], P[2], P[3], P[7], P[8], P[9]
         belief, n_preview, q, scale, lo, hi = P[10], P[11], P[12], P[13], P[14], P[15]
-        z, x, x_next, y, xh, Ph, up, ua, u, err, L, wv = scr
+        z, x, x_next, y, xh, Ph, up, ua, u, err, L, wv, st, ob = scr
         co = ap.co
         N = F.shape[0]
         for i in range(lo_i, hi_i):
@@ -191,21 +203,22 @@ def _compile_env(parts):
                 I[i, _RUN] += I[i, _STRIDE]
                 W[i] = begin(P, F, I, ST, i, scr)
                 _load_run(F, i, x, y, xh, Ph, up)
-                write_observation(OBS[i], x, xh, Ph, ref, 0, belief, n_preview, lo, hi)
+                _emit(OBS, F, i, ob, x, xh, Ph, ref, 0, belief, n_preview, lo, hi)
                 R[i] = 0.0
                 FL[i, _RESET] = True
                 continue
             _load_run(F, i, x, y, xh, Ph, up)
             t = I[i, _T]
-            th = xh[3] if belief else x[3]
-            c = math.cos(th)
-            s = math.sin(th)
+            c = F[i, _CS]  # the frame of the observation the action answers
+            s = F[i, _CS + 1]
             a0 = min(max(A[i, 0], -1.0), 1.0)
             a1 = min(max(A[i, 1], -1.0), 1.0)
             u[0], u[1] = limit_dq(co, c, s, a0 * scale, a1 * scale)
             saturate(co, u)
             acc = count_input(_load_acc(F, i), u)
-            nis = advance(pp, sp, ap, ep, W[i], ST[i], z, x, x_next, y, u, ua, up, xh, Ph, load[t])
+            st[0] = ST[i]
+            nis = advance(pp, sp, ap, ep, W[i], st, z, x, x_next, y, u, ua, up, xh, Ph, load[t])
+            ST[i] = st[0]
             t += 1
             bad = diverging(x, xh, Ph, u)
             qu = q * (u[0] * u[0] + u[1] * u[1])
@@ -220,7 +233,7 @@ def _compile_env(parts):
             I[i, _T] = t
             FL[i, _TERM] = bad
             FL[i, _TRUNC] = t >= n_steps and not bad
-            write_observation(OBS[i], x, xh, Ph, ref, t, belief, n_preview, lo, hi)
+            _emit(OBS, F, i, ob, x, xh, Ph, ref, t, belief, n_preview, lo, hi)
             if bad or t >= n_steps:
                 FL[i, _END] = True
                 finish(acc, MET[i], t, bad, tail_start, lock_min, co.dt)
@@ -234,7 +247,7 @@ def _compile_env(parts):
                     I[i, _RUN] += I[i, _STRIDE]
                     W[i] = begin(P, F, I, ST, i, scr)
                     _load_run(F, i, x, y, xh, Ph, up)
-                    write_observation(OBS[i], x, xh, Ph, ref, 0, belief, n_preview, lo, hi)
+                    _emit(OBS, F, i, ob, x, xh, Ph, ref, 0, belief, n_preview, lo, hi)
                     FL[i, _RESET] = True
                 else:
                     I[i, _STATUS] = _ENDED
@@ -328,7 +341,7 @@ class _Core:
         )  # fmt: skip
         self.F = np.zeros((n, _NF))
         self.I = np.zeros((n, _NI), dtype=np.int64)
-        self.ST = np.zeros((n, 1), dtype=np.uint64)
+        self.ST = np.zeros(n, dtype=np.uint64)  # each run's plant stream
         dim = len(self.names)
         self.OBS = np.zeros((n, dim), dtype=np.float32)
         self.R = np.zeros(n)
@@ -337,7 +350,7 @@ class _Core:
         self.MET = np.zeros((n, len(METRICS) + 4))
         self.A = np.zeros((n, 2))
         self._reset_all, self._reset_some, self._step, n_z = _env_kernels(loop)
-        self._scr = [self._scratch(n_z) for _ in range(self.threads)]
+        self._scr = [self._scratch(n_z, dim) for _ in range(self.threads)]
         self.W = None  # the runs' estimator work (a typed list), made by the first start
         self._fast_step = None
         self._action_shape = (2,) if n == 1 else (n, 2)
@@ -345,10 +358,11 @@ class _Core:
         self._pool: ThreadPoolExecutor | None = None
 
     @staticmethod
-    def _scratch(n_z: int) -> tuple:
-        # z, x, x_next, y, xh, Ph, up, ua, u, err, L, wv
+    def _scratch(n_z: int, dim: int) -> tuple:
+        # z, x, x_next, y, xh, Ph, up, ua, u, err, L, wv, the plant stream, an observation
         return (np.empty(n_z), np.empty(4), np.empty(4), np.empty(2), np.empty(4), np.empty((4, 4)), np.empty(2),
-                np.empty(2), np.empty(2), np.empty(4), np.empty((4, 4)), np.empty(4))  # fmt: skip
+                np.empty(2), np.empty(2), np.empty(4), np.empty((4, 4)), np.empty(4), np.empty(1, dtype=np.uint64),
+                np.empty(dim, dtype=np.float32))  # fmt: skip
 
     def start(self, seeds: np.ndarray, runs: np.ndarray, strides: np.ndarray, mask: np.ndarray | None) -> None:
         """(Re)start the runs where ``mask`` (all: None) at ``runs`` of ``seeds``; their observations in ``OBS``."""

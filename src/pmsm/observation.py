@@ -70,9 +70,10 @@ def _put(obs, k: int, v: float, lo, hi) -> None:
 
 
 @kernel
-def write_observation(obs, x, xh, Ph, ref, t: int, belief: bool, n_preview: int, lo, hi) -> None:
+def write_observation(obs, x, xh, Ph, ref, t: int, belief: bool, n_preview: int, lo, hi) -> tuple[float, float]:
     """The observation of sample ``t`` into ``obs`` (float32, or float64 holding float32 values): of the belief
-    ``xh, Ph`` or the truth ``x``, with the request ``ref`` (``N + 1`` values, ``t = 0..N``)."""
+    ``xh, Ph`` or the truth ``x``, with the request ``ref`` (``N + 1`` values, ``t = 0..N``). Returns the cosine
+    and sine of the observed angle in float64 (the frame of the action taken on this observation)."""
     s_ = xh if belief else x
     c = math.cos(s_[3])
     s = math.sin(s_[3])
@@ -90,3 +91,4 @@ def write_observation(obs, x, xh, Ph, ref, t: int, belief: bool, n_preview: int,
     n_steps = ref.shape[0] - 1
     for j in range(n_preview + 1):
         _put(obs, k + j, ref[min(t + j, n_steps)], lo, hi)
+    return c, s

@@ -149,11 +149,10 @@ def linear_init(p: LinearParams, ws) -> None:
 def linear_step(p: LinearParams, ws, xh, Ph, x, ref, t, u) -> None:
     K = p.W.shape[1]
     f = ws[:K]
-    write_observation(f, x, xh, Ph, ref, t, p.belief, p.n_preview, p.lo, p.hi)
+    c, s = write_observation(f, x, xh, Ph, ref, t, p.belief, p.n_preview, p.lo, p.hi)
     a = ws[K : K + 2]
     linear_action(p.W, p.b, f, a)
-    th = xh[3] if p.belief else x[3]
-    u[0], u[1] = limit_dq(p.co, math.cos(th), math.sin(th), a[0] * p.scale, a[1] * p.scale)
+    u[0], u[1] = limit_dq(p.co, c, s, a[0] * p.scale, a[1] * p.scale)
 
 
 LINEAR = Controller(
