@@ -405,3 +405,33 @@ def test_a_bad_policy_file_is_one_line(tmp_path, policy_file, content, message):
         make_params(DriveConfig(), weights=path)
     with pytest.raises(ValueError, match=r"^cannot read linear policy file nowhere.json: No such file"):
         make_params(DriveConfig(), weights="nowhere.json")
+
+
+def test_docs_figures_are_the_stored_measurements():
+    """docs/gym.md's speed table and the example's comparison are rendered from docs/results, and the shipped
+    weights are the ones the stored comparison evaluated."""
+    import importlib.util
+    import json
+    import re
+    from pathlib import Path
+
+    from pmsm.controllers.linear import DEFAULT_WEIGHTS, load_policy
+
+    root = Path(__file__).resolve().parents[1]
+
+    def module(path):
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    def block(name):
+        m = re.search(rf"<!-- {name}:begin -->\n(.*?)\n<!-- {name}:end -->", (root / "docs/gym.md").read_text(), re.S)
+        return m.group(1)
+
+    steps = json.loads((root / "docs/results/gym_steps.json").read_text())
+    assert block("gym-speed") == module(root / "benchmarks/gym_steps.py").render(steps)
+    policy = json.loads((root / "docs/results/gym_policy.json").read_text())
+    assert block("gym-policy") == module(root / "examples/gym_policy.py").table(policy)
+    assert load_policy(DEFAULT_WEIGHTS)["trained"] == policy["trained"]
+    assert policy["eval"]["runs"] >= 500 and policy["controllers"]["linear"]["runs"] == policy["eval"]["runs"]
