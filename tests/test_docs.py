@@ -316,6 +316,10 @@ def test_mutation_table_lists_every_mutation_and_each_was_caught():
     assert all("test_docs.py" not in r.split(" | ")[-1] for r in rows)  # never the stored-result replays
     n = len(mc.M)
     assert f"{n} mutations, {n} caught, 0 not caught." in text
+    # every planted bug still plants: its text occurs exactly once in the code as it is now (16 of them had
+    # gone stale when the block engine moved the formulas into shared scalar kernels)
+    stale = {m.name: (ROOT / "src/pmsm" / m.path).read_text().count(m.old) for m in mc.M}
+    assert not {k: v for k, v in stale.items() if v != 1}, "update the mutation's text and rerun it (--only)"
 
 
 # --- docs/controllers.md -------------------------------------------------------------------------------------------
