@@ -232,7 +232,7 @@ def main() -> None:
         for m in M:
             print(f"{m.name}: {m.path}: {' '.join(m.tests)}")
         return
-    chosen = M if args.only is None else [m for m in M if m.name in args.only.split(",")]
+    chosen = M if args.only is None else [m for m in M if m.name in args.only.split(",") or m.name == args.only]
     if args.keep_baseline and args.only is not None and RESULTS.exists():
         baseline = json.loads(RESULTS.read_text())["baseline"]
     else:
