@@ -13,7 +13,8 @@ from pydantic import ValidationError
 from pmsm.bounds import BOUNDS, STATE_KINDS, Bound, check, markdown_table, problem
 from pmsm.cli import main
 from pmsm.params import DriveConfig, MotorParams, NoiseModel
-from pmsm.scenarios import SCENARIOS, _parse
+from pmsm.scenarios import SCENARIOS
+from pmsm.scenarios import parse_scenario as _parse
 from pmsm.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]

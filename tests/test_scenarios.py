@@ -14,6 +14,7 @@ DT = 125e-6
 LIBRARY = (
     "seed-ptheta-0.01", "seed-ptheta-1", "seed-ptheta-10", "load-constant", "load-step", "load-step-2", "reversal",
     "staircase", "mismatch-psi", "mismatch-rs", "continuous", "salient", "inverter",
+    "inverter-compensated", "duty-cycle", "load-ramp", "inertia", "standstill",
 )  # fmt: skip
 
 

@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
+from pmsm.bounds import BOUNDS
 from pmsm.jit import inline_kernel, kernel
-from pmsm.scenarios import OMEGA_LIMIT
 
 __all__ = ["OBSERVE", "observation_bounds", "observation_names", "write_observation"]
 
@@ -57,8 +57,8 @@ def observation_bounds(observe: str = "belief", preview: int = 0) -> tuple[np.nd
     if observe == "belief":
         hi += [VAR_MAX, VAR_MAX, VAR_MAX]
         lo += [0.0, 0.0, -VAR_MAX]
-    hi += [OMEGA_LIMIT] * (1 + preview)
-    lo += [-OMEGA_LIMIT] * (1 + preview)
+    hi += [BOUNDS["reference"].high] * (1 + preview)
+    lo += [BOUNDS["reference"].low] * (1 + preview)
     return np.array(lo, dtype=np.float32), np.array(hi, dtype=np.float32)
 
 

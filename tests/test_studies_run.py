@@ -1,0 +1,46 @@
+"""Every study file under studies/ runs from the command line at a reduced size and its report renders, replays
+included: the replay of each cell's worst run must give the stored loss to the bit, so a cell computed with
+another cell's loop (the README baseline's ``oracle`` cells once held PI's runs) fails here.
+
+Reduced size: the first two runs of every cell. The robustness study's grid also drops its LQ controllers
+here: its 5 estimators x 3 controllers on four kinds of truth are 60 closed loops to compile, about 20 min of
+one core, while its PI cells (65, on the same truths and estimators) exercise the same study, store and report
+path."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pmsm.store import Store
+
+ROOT = Path(__file__).resolve().parents[1]
+FIRST_RUNS = 2
+
+
+def _pmsm(*args: str) -> subprocess.CompletedProcess:
+    r = subprocess.run([sys.executable, "-m", "pmsm", *args], capture_output=True, text=True, timeout=3000)
+    assert r.returncode == 0, f"pmsm {' '.join(args)}: {r.stderr[-2000:]}"
+    return r
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "studies").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_study_file_runs_and_its_report_replays(tmp_path, path):
+    out = tmp_path / "store"
+    if path.stem == "robustness":  # module docstring
+        text = re.sub(r'(?m)^controllers = \[.*\]$', 'controllers = ["pi"]', path.read_text())
+        assert 'controllers = ["pi"]' in text
+        path = tmp_path / path.name
+        path.write_text(text)
+    _pmsm("study", "run", str(path), "--out", str(out), "--first-runs", str(FIRST_RUNS))
+    store = Store.open(out)
+    assert [c["state"] for c in store.status()] == ["done"] * len(store.cells())
+    report = tmp_path / "report.html"
+    _pmsm("report", str(out), "--out", str(report))
+    html = report.read_text()
+    replays = html.split("<h2>Worst run of each cell, replayed</h2>", 1)[1]
+    assert replays.count("speed and wrapped angle error") + replays.count("every run diverged") == len(store.cells())
