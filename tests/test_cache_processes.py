@@ -117,13 +117,19 @@ def test_every_plant_run_together_equals_its_cell_alone(tmp_path):
     _assert_same({k: v for s in singles for k, v in s.items()}, _rows(both))
 
 
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
 def test_the_stored_studies_rerun_from_an_empty_cache_as_docs_say():
     """docs/architecture.md's account of the reruns is what `pmsm study diff --json` recorded."""
     import json
 
     root = Path(__file__).resolve().parents[1]
     record = json.loads((root / "docs/results/cache_reruns.json").read_text())
-    baseline, salient = (r["diff"] for r in record["reruns"])
+    baseline, salient = (r["diff"] for r in record["reruns"][:2])
+    checks = record["reruns"][2]["check_runs"]
+    assert len(checks) == 30 and all(line.endswith("runs 0-199 identical") for line in checks)
     extra = {"column lost_lock only in the first", "column lost_lock_s only in the first"}
     assert baseline["cells"] == 9 and all(set(v) == extra for v in baseline["differ"].values())
     assert len(baseline["differ"]) == 9  # every cell: only the columns the stored store predates
@@ -134,3 +140,4 @@ def test_the_stored_studies_rerun_from_an_empty_cache_as_docs_say():
     assert all(by[(s, "dual-h")] != by[(s, "dual-h34")] for s in ("seed-ptheta-1", "seed-ptheta-10"))
     text = (root / "docs/architecture.md").read_text()
     assert "all 9 cells identical in every column both stores hold" in text and "15 `salient` cells" in text
+    assert "30 cells identical to the stored rows" in _flat(text)
