@@ -19,7 +19,7 @@ from pmsm.controllers.pi import make_params, pi_dq  # noqa: E402
 from pmsm.engine import METRICS  # noqa: E402
 from pmsm.gym import ENV_IDS, PMSMEnv, PMSMVectorEnv, observation_names  # noqa: E402
 from pmsm.jit import kernel  # noqa: E402
-from pmsm.params import DriveConfig, VoltageLimit  # noqa: E402
+from pmsm.params import DriveConfig, MotorParams, VoltageLimit  # noqa: E402
 from pmsm.simulation import simulate  # noqa: E402
 
 H = 0.3  # s: 2,400 samples, past the lost-lock window's start (0.25 s)
@@ -236,9 +236,10 @@ def test_registered_ids_make_both_environments():
 
 
 def test_divergence_terminates_with_finite_returns():
-    """A drive whose limit lets the action overflow the currents: the run stops where the engine would, the
-    observation stays finite and inside its space, the reward finite, and info says why."""
-    cfg = DriveConfig(limit=VoltageLimit(u_max=1e300))
+    """A drive that diverges within the physical ranges (pmsm.bounds: the lightest rotor, J = 1e-7 kg m^2, and
+    the highest voltage limit, 1e5 V): the run stops where the engine would, the observation stays finite and
+    inside its space, the reward finite, and info says why."""
+    cfg = DriveConfig(motor=MotorParams(J=1e-7), limit=VoltageLimit(u_max=1e5))
     env = PMSMEnv("seed-ptheta-1", "ekf", config=cfg, horizon_s=0.1)
     env.reset(seed=0)
     t = 0
