@@ -216,7 +216,9 @@ def test_first_run_compile_time_is_rendered_from_the_stored_measurement():
     first_run = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(first_run)
     rec = json.loads((ROOT / "docs/results/first_run.json").read_text())
-    assert rec["cells"] == 26 and rec["cold_s"] > rec["warm_s"] > 0
+    from pmsm.scenarios import SCENARIOS
+
+    assert rec["cells"] == 2 * len(SCENARIOS) and rec["cold_s"] > rec["warm_s"] > 0  # the main job as it is now
     assert _block(README.read_text(), "first-run") == first_run.render(rec)
 
 
