@@ -210,12 +210,6 @@ def imm_aux(p: IMMParams, ws, out) -> None:
     out[2] = math.nan
 
 
-@kernel
-def imm_mode_probabilities(ws):
-    """The mode probabilities ``mu`` (slow, fast) of a run's IMM state (for tests and trajectories)."""
-    return ws[2].copy()
-
-
 OPTIONS = ("q_slow", "q_fast", "p_up", "p_down", "mu_fast", "P0_load")
 
 EKF_IMM = Estimator(
