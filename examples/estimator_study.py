@@ -28,7 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pmsm.metrics import summarize
+from pmsm.columns import summarize
 from pmsm.report import count_ci, replace_block
 from pmsm.scenarios import scenario_names
 

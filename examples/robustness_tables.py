@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.report import count_ci, fmt, paired_table, replace_block
+from pmsm.columns import fmt
+from pmsm.report import count_ci, paired_table, replace_block
 from pmsm.results import store_records
 
 STUDY = "docs/results/robustness_study"

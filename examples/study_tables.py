@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from pmsm.metrics import summarize
+from pmsm.columns import summarize
 from pmsm.report import paired_table, results_table
 from pmsm.results import paired_records, store_records
 from pmsm.study import limit_runs, run_study_file

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from pmsm.metrics import Rate, mean_sem, summarize, wilson_interval
+from pmsm.columns import summarize
+from pmsm.metrics import Rate, mean_sem, wilson_interval
 
 
 @pytest.mark.parametrize(

@@ -46,15 +46,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pmsm.columns import per_run_rows, summarize
 from pmsm.engine import LOCK_START_S, METRICS, TRAJECTORY, default_threads, kernels
 from pmsm.estimators.ekf import EKFParams, ekf_update
 from pmsm.jit import kernel
 from pmsm.linalg import lower_solve_into, psd_sqrt_into, sandwich_add4
-from pmsm.metrics import summarize
 from pmsm.model import STATE_NAMES, jacobian_A, jacobian_A_into
 from pmsm.params import Coeffs, DriveConfig, check_covariance, coeffs
 from pmsm.scenarios import Scenario, get_scenario
-from pmsm.simulation import check_seed, horizon_steps, loop_steps, per_run_rows, prepare_loop
+from pmsm.simulation import check_seed, horizon_steps, loop_steps, prepare_loop
 from pmsm.transforms import wrap_angle
 
 __all__ = [

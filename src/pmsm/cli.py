@@ -364,70 +364,31 @@ def scenarios_cmd(
             typer.echo(f"  {name:<18} {desc}")
 
 
-def _fmt(x: float | None, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "nan"
-    return f"{x:.{digits}g}"
-
-
 def _print_table(title: str, columns: list, rows: list[list[str]], wide: bool) -> None:
     from pmsm.console import render_table, table_width
 
     typer.echo(render_table(title, columns, rows, width=table_width(), wide=wide))
 
 
-def _pm(mean: float, sem: float) -> str:
-    return f"{_fmt(mean)} ± {_fmt(sem, 2)}"
-
-
-def _rate_ci(rate: float, ci: list[float]) -> str:
-    return f"{100 * rate:.2f}% [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]"
-
-
 def _compare_table(scenario: str, records: list[dict], wide: bool, pole_pairs: float) -> None:
     """One scenario's records as a table: every per-cell figure of ``--json`` that a table can show (``--wide``
     shows them all; a narrow terminal drops the higher ranks first). Speeds are electrical rad/s with the
     shaft's rpm beside them (``pole_pairs`` of the drive configuration)."""
+    from pmsm.columns import columns_for
     from pmsm.console import Column
-    from pmsm.params import rpm
 
     r0 = records[0]
-    lock = all("lost_lock" in r for r in records)  # rows stored before the engine recorded lost lock have none
     options = any(r.get("option", "default") != "default" for r in records)
     plants = len({r.get("plant") for r in records}) > 1
-
-    def shaft(omega: float) -> float:
-        return float(rpm(omega, pole_pairs))
-
+    ctx = {"pole_pairs": pole_pairs}
+    figures = columns_for("cli", records)
     spec: list[tuple[Column, Any]] = [
         (Column("controller", 0, "<"), lambda r: r["controller"]),
         (Column("estimator", 0, "<"), lambda r: r["estimator"]),
         *([(Column("option", 0, "<"), lambda r: r["option"])] if options else []),
         *([(Column("plant", 3, "<"), lambda r: str(r["plant"]))] if plants else []),
-        (Column("loss mean ± s.e.", 0), lambda r: _pm(r["loss_mean"], r["loss_sem"])),
-        (Column("median", 3), lambda r: _fmt(r["loss_median"])),
-        (Column("p95", 6), lambda r: _fmt(r["loss_p95"])),
-        (Column("wrong dir.", 1), lambda r: str(r["wrong_direction"])),
-        (Column("rate [95% CI]", 2), lambda r: _rate_ci(r["wrong_direction_rate"], r["wrong_direction_ci95"])),
-        *(
-            [
-                (Column("lost lock", 4), lambda r: str(r["lost_lock"])),
-                (Column("lock rate [95% CI]", 5), lambda r: _rate_ci(r["lost_lock_rate"], r["lost_lock_ci95"])),
-                (Column("lost-lock s", 9), lambda r: _fmt(r["lost_lock_s_mean"], 3)),
-            ]
-            if lock
-            else []
-        ),
-        (Column("diverged", 4), lambda r: str(r["diverged"])),
-        (Column("speed loss ± s.e.", 7), lambda r: _pm(r["speed_loss_mean"], r["speed_loss_sem"])),
-        (Column("input energy", 9), lambda r: _fmt(r["input_energy_mean"])),
-        (Column("RMSE ω rad/s (rpm)", 5), lambda r: f"{_fmt(r['rmse_omega'], 3)} ({_fmt(shaft(r['rmse_omega']), 3)})"),
-        (Column("RMSE θ", 5), lambda r: _fmt(r["rmse_theta"], 3)),
-        (Column("NEES", 7), lambda r: _fmt(r["nees_mean"], 3)),
-        (Column("NIS", 8), lambda r: _fmt(r["nis_mean"], 3)),
-        (Column("wall s", 10), lambda r: _fmt(r["wall_s"], 3)),
-        (Column("steps/s", 8), lambda r: f"{r['steps_per_s'] / 1e6:.2f}M"),
-    ]  # fmt: skip
+        *[(Column(f.header, f.views["cli"]), lambda r, f=f: f.cell(r, ctx)) for f in figures],
+    ]
     rows = [[cell(r) for _, cell in spec] for r in records]
     title = f"{scenario}: {r0['runs']} runs x {r0['horizon_s']:g} s, seed {r0['seed']}, q = {r0['q']:g}"
     _print_table(title, [c for c, _ in spec], rows, wide)
@@ -710,11 +671,12 @@ def tune_cmd(
     if as_json:
         typer.echo(json_text(records))
         return
+    from pmsm.columns import fmt
     from pmsm.console import Column
 
     keys = [c for c in records[0] if c not in ("controller", "estimator", "seed", "runs")]
     cols = [Column(c, 0 if c in grid or c == "score" else (2 if c.endswith(":wrong_direction") else 1)) for c in keys]
-    rows = [[_fmt(r[c]) if isinstance(r[c], float) else str(r[c]) for c in keys] for r in records]
+    rows = [[fmt(r[c]) if isinstance(r[c], float) else str(r[c]) for c in keys] for r in records]
     title = (
         f"tune {controller}/{estimator} on {', '.join(scs)}: {runs} runs x "
         f"{'the scenario horizon' if horizon is None else f'{horizon:g} s'}, "

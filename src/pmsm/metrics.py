@@ -2,8 +2,8 @@
 
 The loss of a run is ``L = J_omega + q J_u`` with ``J_omega = sum_{t=1..N} (omega_t - omega_bar)^2`` and
 ``J_u = sum_{t=0..N-1} |u_t|^2`` (docs/model.md, 'The loss'). Wrong direction and lost lock are rates with
-Wilson intervals (docs/metrics.md). Loss statistics are taken over the runs that did
-not diverge; the diverged runs are counted beside them, never silently dropped.
+Wilson intervals (docs/metrics.md). The statistics a cell's record holds are listed once, in
+:mod:`pmsm.columns`, which computes them with these functions.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ __all__ = [
     "mean_sem",
     "paired_comparison",
     "paired_difference",
-    "summarize",
     "wilson_interval",
 ]
 
@@ -61,57 +60,6 @@ def mean_sem(v: np.ndarray) -> tuple[float, float]:
         return (math.nan, math.nan)
     sem = float(np.std(v, ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
     return (float(np.mean(v)), sem)
-
-
-def summarize(per_run: dict[str, np.ndarray], q: float) -> dict[str, object]:
-    """Aggregate per-run metrics (as returned by :func:`pmsm.simulation.run_study`) into one record."""
-    diverged = per_run["diverged"].astype(bool)
-    ok = ~diverged
-    n = int(diverged.size)
-    loss = per_run["loss"][ok]
-    loss_mean, loss_sem = mean_sem(loss)
-    speed_mean, speed_sem = mean_sem(per_run["speed_loss"][ok])
-    wrong = Rate(int(per_run["wrong_direction"][ok].sum()), int(ok.sum()))
-
-    def _finite_mean(name: str) -> float:
-        v = per_run[name][ok]
-        v = v[np.isfinite(v)]
-        return float(np.mean(v)) if v.size else math.nan
-
-    # RMSE over the whole study: root of the mean of the per-run mean squared errors
-    def _pooled_rmse(name: str) -> float:
-        v = per_run[name][ok]
-        return float(np.sqrt(np.mean(v**2))) if v.size else math.nan
-
-    lost = {}
-    if "lost_lock" in per_run:  # rows stored before the realistic-truth engine have no lost-lock columns
-        lr = Rate(int(per_run["lost_lock"][ok].sum()), int(ok.sum()))
-        lost = {
-            "lost_lock": lr.count,
-            "lost_lock_rate": lr.rate,
-            "lost_lock_ci95": list(lr.ci95),
-            "lost_lock_s_mean": _finite_mean("lost_lock_s"),
-        }
-    return {
-        "runs": n,
-        "loss_mean": loss_mean,
-        "loss_sem": loss_sem,
-        "loss_median": float(np.median(loss)) if loss.size else math.nan,
-        "loss_p95": float(np.percentile(loss, 95)) if loss.size else math.nan,
-        "speed_loss_mean": speed_mean,
-        "speed_loss_sem": speed_sem,
-        "input_energy_mean": _finite_mean("input_energy"),
-        "q": q,
-        "wrong_direction": wrong.count,
-        "wrong_direction_rate": wrong.rate,
-        "wrong_direction_ci95": list(wrong.ci95),
-        "diverged": int(diverged.sum()),
-        "rmse_omega": _pooled_rmse("rmse_omega"),
-        "rmse_theta": _pooled_rmse("rmse_theta"),
-        "nees_mean": _finite_mean("nees_mean"),
-        "nis_mean": _finite_mean("nis_mean"),
-        **lost,
-    }
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> dict[str, float]:

@@ -7,39 +7,52 @@ markers; the tests re-render them from the stored data so the documents cannot d
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
+
+from pmsm.columns import columns_for, render_cells
 
 __all__ = ["paired_table", "replace_block", "results_table", "scenario_table"]
 
 
-def fmt(x: float | None, digits: int = 4) -> str:
-    """``x`` to ``digits`` significant figures; ``nan`` for a missing or non-finite value."""
-    return "nan" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
-
-
 def count_ci(k: int, ci: list[float]) -> str:
-    """A count with its rate's 95% interval in percent: ``3 [0.10, 0.88]%``."""
+    """A count with its rate's 95% interval in percent: ``3 [0.10, 0.88]%``.
+
+    Parameters
+    ----------
+    k : int
+        The count.
+    ci : list of float
+        The rate's interval (fractions).
+
+    Returns
+    -------
+    str
+        The text.
+    """
     return f"{k} [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]%"
 
 
 def results_table(records: list[dict]) -> str:
-    """One row per record: loss mean ± s.e., median, p95, wrong direction with its 95% Wilson CI, RMSE, NEES."""
-    head = (
-        "| scenario | controller | estimator | runs | loss mean ± s.e. | median | p95 | speed loss | "
-        "wrong direction | rate [95% CI] | diverged | RMSE ω | RMSE θ | NEES |"
-    )
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    """The Markdown table of cell records: one row per record, the ``"markdown"`` view of :mod:`pmsm.columns`.
+
+    Parameters
+    ----------
+    records : list of dict
+        Cell records (``scenario``, ``controller``, ``estimator`` and the figures of
+        :data:`pmsm.columns.FIGURES`).
+
+    Returns
+    -------
+    str
+        The table.
+    """
+    cols = columns_for("markdown", records)
+    head = "| scenario | controller | estimator | " + " | ".join(c.header for c in cols) + " |"
+    lines = [head, "|" + "---|" * (len(cols) + 3)]
     for r in records:
-        lo, hi = r["wrong_direction_ci95"]
-        lines.append(
-            f"| {r['scenario']} | {r['controller']} | {r['estimator']} | {r['runs']} | "
-            f"{fmt(r['loss_mean'])} ± {fmt(r['loss_sem'], 2)} | {fmt(r['loss_median'])} | {fmt(r['loss_p95'])} | "
-            f"{fmt(r['speed_loss_mean'])} | {r['wrong_direction']} | "
-            f"{100 * r['wrong_direction_rate']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}] | {r['diverged']} | "
-            f"{fmt(r['rmse_omega'], 3)} | {fmt(r['rmse_theta'], 3)} | {fmt(r['nees_mean'], 3)} |"
-        )
+        cells = [r["scenario"], r["controller"], r["estimator"], *render_cells(cols, r)]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

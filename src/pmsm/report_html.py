@@ -20,6 +20,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from pmsm.columns import columns_for, render_cells
 from pmsm.metrics import wilson_interval
 
 __all__ = ["render_report", "write_report"]
@@ -152,7 +153,6 @@ def _replay(store, cell: dict, rows: dict):
 def render_report(folder: str | Path, *, replay: bool = True) -> str:
     """The HTML text of the report on the store at ``folder``."""
     from pmsm.analyses import ANALYSES
-    from pmsm.params import rpm
     from pmsm.plotting import plot_loss_distributions, plot_rates, plot_replay
     from pmsm.results import cell_record, paired_records
     from pmsm.store import Store
@@ -189,50 +189,10 @@ def render_report(folder: str | Path, *, replay: bool = True) -> str:
         parts.append("<p>No cell is complete yet.</p>")
         return _page(st["name"], parts)
     has_lock = all("lost_lock" in r for r in rows.values())
-    head = (
-        [
-            "scenario",
-            "controller/estimator",
-            "plant",
-            "runs",
-            "loss mean",
-            "95% interval",
-            "median",
-            "p95",
-            "wrong dir.",
-            "rate [95% CI]",
-        ]
-        + (["lost lock", "rate [95% CI]"] if has_lock else [])
-        + ["diverged", "RMSE ω rad/s (rpm)", "RMSE θ", "NEES"]
-    )
-    body = []
-    for c, r in zip(cells, records, strict=True):
-        half = 1.959963984540054 * r["loss_sem"] if math.isfinite(r["loss_sem"]) else math.nan
-        lo, hi = r["wrong_direction_ci95"]
-        line = [
-            r["scenario"],
-            _label(r),
-            r["plant"],
-            str(r["runs"]),
-            _g(r["loss_mean"]),
-            f"[{_g(r['loss_mean'] - half)}, {_g(r['loss_mean'] + half)}]",
-            _g(r["loss_median"]),
-            _g(r["loss_p95"]),
-            str(r["wrong_direction"]),
-            f"{100 * r['wrong_direction_rate']:.2f}% [{100 * lo:.2f}, {100 * hi:.2f}]",
-        ]
-        if has_lock:
-            k, n = _rate(rows[c["id"]], "lost_lock")
-            llo, lhi = wilson_interval(k, n)
-            line += [str(k), f"{100 * k / max(n, 1):.2f}% [{100 * llo:.2f}, {100 * lhi:.2f}]"]
-        shaft = _g(float(rpm(r["rmse_omega"], st["config"]["motor"]["p"])), 3)
-        line += [
-            str(r["diverged"]),
-            f"{_g(r['rmse_omega'], 3)} ({shaft})",
-            _g(r["rmse_theta"], 3),
-            _g(r["nees_mean"], 3),
-        ]
-        body.append(line)
+    cols = columns_for("html", records)
+    head = ["scenario", "controller/estimator", "plant", *(c.header for c in cols)]
+    ctx = {"pole_pairs": float(st["config"]["motor"]["p"])}
+    body = [[r["scenario"], _label(r), r["plant"], *render_cells(cols, r, ctx)] for r in records]
     parts.append("<h2>Aggregates</h2>")
     parts.append(
         "<p class=note>Loss L = J_ω + q J_u per run, over the runs that did not diverge; the interval is the "

@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from pmsm.metrics import paired_comparison, summarize
+from pmsm.columns import summarize
+from pmsm.metrics import paired_comparison
 from pmsm.studyfile import Cell, Study
 
 __all__ = ["cell_record", "export_netcdf", "open_study", "paired_records", "store_records"]

@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pmsm.columns import per_run_rows, summarize
 from pmsm.controllers import CONTROLLERS
 from pmsm.engine import METRICS, TRAJECTORY, LoopSpec, kernels, offline_kernel, run_parallel
 from pmsm.estimators import ESTIMATORS
 from pmsm.inverter import ActuatorParams
-from pmsm.metrics import summarize
 from pmsm.params import DriveConfig, coeffs, psd_factor
 from pmsm.plugins import AUX, Controller, Estimator, Plant
 from pmsm.registry import PLANTS, Registry
@@ -45,7 +45,6 @@ __all__ = [
     "horizon_steps",
     "loop_steps",
     "offline_memory",
-    "per_run_rows",
     "prepare_loop",
     "profile_memory",
     "run_study",
@@ -358,16 +357,6 @@ def run_study(
     )
 
 
-def per_run_rows(out: np.ndarray, run_ids: np.ndarray, q: float) -> dict[str, np.ndarray]:
-    """The per-run columns of a study from the engine's metrics array ``out`` (runs x metrics), with the loss
-    ``J_omega + q J_u``."""
-    rows = {"run": run_ids.copy()}
-    for j, name in enumerate(METRICS):
-        rows[name] = out[:, j].copy()
-    rows["loss"] = rows["speed_loss"] + q * rows["input_energy"]
-    return rows
-
-
 @dataclass
 class Trajectory:
     """One closed-loop run: ``data[name]`` for each column of :data:`pmsm.engine.TRAJECTORY`."""
@@ -409,8 +398,8 @@ def simulate(
     traj = np.full((n_steps + 1, len(TRAJECTORY)), np.nan)
     out = np.empty(len(METRICS))
     k.run_one(*loop.args(n_steps, seed), run, np.zeros(loop.cw_size), out, traj, True)
-    metrics = {name: float(out[j]) for j, name in enumerate(METRICS)}
-    metrics["loss"] = metrics["speed_loss"] + q * metrics["input_energy"]
+    row = per_run_rows(out[None, :], np.array([run]), q)
+    metrics = {name: float(v[0]) for name, v in row.items() if name != "run"}
     return Trajectory({c: traj[:, j] for j, c in enumerate(TRAJECTORY)}, metrics)
 
 
