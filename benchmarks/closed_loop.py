@@ -1,5 +1,5 @@
 """Closed-loop throughput: plant + 4-state EKF + PI on a single trajectory and in the 10,000 x 16,000 batch, on
-today's per-run path and on the block path (pmsm.blocks) in the same run, with the ratios; each estimator
+today's per-run path and on the block path (pmsm.loop.blocks) in the same run, with the ratios; each estimator
 with each controller on a single trajectory, against real time (one sample every 125 us).
 
     python benchmarks/closed_loop.py [--batch-runs 10000] [--update-readme]
@@ -22,10 +22,10 @@ import platform
 import time
 from pathlib import Path
 
-from pmsm.bench import bench_batch, bench_floor, bench_riccati, bench_single
-from pmsm.engine import BLOCK, LoopSpec
 from pmsm.estimators import ESTIMATORS
-from pmsm.report import replace_block
+from pmsm.loop.bench import bench_batch, bench_floor, bench_riccati, bench_single
+from pmsm.loop.engine import BLOCK, LoopSpec
+from pmsm.report.tables import replace_block
 
 SAMPLE_US = 125.0  # the drive's sampling period: a closed-loop step must take less to run in real time
 
@@ -43,10 +43,10 @@ def machine() -> str:
 
 
 def lanes(controller: str, estimator: str) -> str:
-    """Which of the two runs lane by lane from its single step (pmsm.blocks), as a note for the table."""
-    from pmsm.blocks import native_forms
+    """Which of the two runs lane by lane from its single step (pmsm.loop.blocks), as a note for the table."""
     from pmsm.controllers import CONTROLLERS
-    from pmsm.plants import PLANTS
+    from pmsm.loop.blocks import native_forms
+    from pmsm.truth.plants import PLANTS
 
     _, e, c = native_forms(LoopSpec(PLANTS["euler-ab"], ESTIMATORS[estimator], CONTROLLERS[controller]))
     names = [n for n, native in ((estimator, e), (controller, c)) if not native]

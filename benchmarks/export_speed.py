@@ -6,7 +6,7 @@ For each exported estimator with PI: one recorded closed-loop run of seed-ptheta
 run 0). The C library's double build, compiled with ``-O3 -march=native``, runs ``pmsm_step`` over its
 measurements and request (the estimator's update and the controller's command, as firmware would); the
 compiled kernels do the same work as the estimator's offline kernel over the same measurements and commands
-plus the controller's replay kernel over the same beliefs (pmsm.engine.offline_kernel, replay_kernel). Best of
+plus the controller's replay kernel over the same beliefs (pmsm.loop.engine.offline_kernel, replay_kernel). Best of
 ``--repeat`` timings of each; the ratio is a measurement for the batch-speed question (would a C engine be
 faster?), not a target. ``-march=native`` lets gcc fuse multiply-adds, so the C results may differ from the
 kernels' in the last bits; the largest belief difference is printed with the timings. ``--update-doc`` stores
@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from pmsm.controllers import CONTROLLERS
-from pmsm.engine import offline_kernel, replay_kernel
 from pmsm.estimators import ESTIMATORS
 from pmsm.export import ESTIMATOR_EXPORTS
 from pmsm.export.host import build_host_library, replay
-from pmsm.params import DriveConfig
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import simulate
+from pmsm.loop.engine import offline_kernel, replay_kernel
+from pmsm.loop.simulation import simulate
+from pmsm.model.params import DriveConfig
+from pmsm.truth.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 JSON = ROOT / "docs" / "results" / "export_speed.json"
@@ -104,7 +104,7 @@ def main() -> None:
         data["pairs"][e] = measure(e, args.repeat)
         print("  " + _line(e, data["pairs"][e]), flush=True)
     if args.update_doc:
-        from pmsm.report import replace_block
+        from pmsm.report.tables import replace_block
 
         JSON.write_text(json.dumps(data, indent=1) + "\n")
         replace_block(ROOT / "docs" / "export.md", "export-speed", render(data))

@@ -66,7 +66,7 @@ def main() -> None:
     print(render(rec))
     if args.store:
         RECORD.write_text(json.dumps(rec, indent=1) + "\n")
-        from pmsm.report import replace_block
+        from pmsm.report.tables import replace_block
 
         replace_block(ROOT / "README.md", "first-run", render(rec))
         print(f"wrote {RECORD} and README's first-run block")

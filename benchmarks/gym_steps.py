@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> dict:
     figures["vector_more_threads_steps_per_s"] = per_second(venv2.step, vec_actions, args.seconds, args.envs)
     venv2.close()
 
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     for label, block in (("engine_per_run_steps_per_s", 1), ("engine_blocks_steps_per_s", None)):
         run_study(args.scenario, estimator=args.estimator, runs=8, horizon_s=0.01, threads=1, block_size=block)
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(render(figures))
     if args.store:
         STORE.write_text(json.dumps(figures, indent=1) + "\n")
-        from pmsm.report import replace_block
+        from pmsm.report.tables import replace_block
 
         replace_block(ROOT / "docs/gym.md", "gym-speed", render(figures))
         print(f"wrote {STORE} and docs/gym.md")

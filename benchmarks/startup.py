@@ -96,7 +96,7 @@ def main() -> None:
             "figures": figures,
         }
         path.write_text(json.dumps(store, indent=1) + "\n")
-        from pmsm.report import replace_block
+        from pmsm.report.tables import replace_block
 
         replace_block(ROOT / "docs/cli.md", "startup", render(store))
         print(f"wrote {path} and the startup block of docs/cli.md")

@@ -1,7 +1,7 @@
 """The posterior Cramér-Rao bound on the seed's three scenarios with PI, against the EKF and the Gaussian sum.
 
 For each scenario and estimator (in the loop with PI): the bound along that loop's true trajectories
-(:func:`pmsm.bound.posterior_crb`, 2,000 runs of 2 s, seed 0) and the estimator's RMSE on the same runs, the
+(:func:`pmsm.studies.bound.posterior_crb`, 2,000 runs of 2 s, seed 0) and the estimator's RMSE on the same runs, the
 efficiency RMSE / sqrt(bound), and the per-trajectory Kalman diagnostic. Also, on the easy scenario's
 moments: the information form against the covariance form as Q(4,4) shrinks towards the seed's 1e-10, and
 the bound without the Jacobians' spread V. Writes docs/results/bound.json, docs/results/bound_curves.parquet
@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.bound import VARYING, crb_recursion, information_weight, posterior_crb, spread_information
-from pmsm.io import write_table
-from pmsm.params import DriveConfig, coeffs
-from pmsm.report import replace_block
-from pmsm.scenarios import scenario_names
+from pmsm.io.files import write_table
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.report.tables import replace_block
+from pmsm.studies.bound import VARYING, crb_recursion, information_weight, posterior_crb, spread_information
+from pmsm.truth.scenarios import scenario_names
 
 C = np.hstack([np.eye(2), np.zeros((2, 2))])
 EVERY = 40  # samples between stored curve points (5 ms)

@@ -24,11 +24,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pmsm.metrics import paired_comparison
-from pmsm.plotting import plot_belief_comparison, plot_loss_distributions
-from pmsm.report import paired_table, replace_block, results_table
-from pmsm.scenarios import scenario_names
-from pmsm.simulation import StudyResult, run_study, simulate
+from pmsm.loop.metrics import paired_comparison
+from pmsm.loop.simulation import StudyResult, run_study, simulate
+from pmsm.report.figures import plot_belief_comparison, plot_loss_distributions
+from pmsm.report.tables import paired_table, replace_block, results_table
+from pmsm.truth.scenarios import scenario_names
 
 RUNS = {"seed-ptheta-0.01": 2000, "seed-ptheta-1": 2000, "seed-ptheta-10": 10000}
 KEEP = ("run", "loss", "speed_loss", "wrong_direction", "diverged")  # per-run columns stored

@@ -32,9 +32,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pmsm.report import replace_block
-from pmsm.scenarios import scenario_names
-from pmsm.simulation import run_study, simulate
+from pmsm.loop.simulation import run_study, simulate
+from pmsm.report.tables import replace_block
+from pmsm.truth.scenarios import scenario_names
 
 SEED = 1000
 TABLE_RUNS = {"seed-ptheta-0.01": 1000, "seed-ptheta-1": 1000, "seed-ptheta-10": 2000}
@@ -182,7 +182,7 @@ def part_probing(root: Path, scale: float) -> dict:
     """
     from pmsm.estimators.ekf import ekf_init, ekf_predict, ekf_update
     from pmsm.estimators.ekf import make_params as ekf_params
-    from pmsm.params import DriveConfig
+    from pmsm.model.params import DriveConfig
 
     p = ekf_params(DriveConfig())
     out = {}

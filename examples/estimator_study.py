@@ -1,6 +1,6 @@
 """The estimator study (issue 8): every estimator with PI on every library scenario, against the bound.
 
-For each (scenario, estimator) cell: :func:`pmsm.bound.posterior_crb` runs the closed loop (PI, seed 0,
+For each (scenario, estimator) cell: :func:`pmsm.studies.bound.posterior_crb` runs the closed loop (PI, seed 0,
 common random numbers) and gives, on the same runs, the posterior Cramér-Rao bound of model (3)/(4) along the
 true trajectories, the estimator's RMSE of omega and of the wrapped theta over time, and the per-run
 outcomes (NEES, wrong direction, lost lock). 2,000 runs per cell; the particle filter (17 us per step, 50
@@ -28,9 +28,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pmsm.columns import summarize
-from pmsm.report import count_ci, replace_block
-from pmsm.scenarios import scenario_names
+from pmsm.loop.columns import summarize
+from pmsm.report.tables import count_ci, replace_block
+from pmsm.truth.scenarios import scenario_names
 
 ESTIMATORS = (
     "ekf", "srekf", "ukf", "gsf", "mpf", "flux-observer", "reduced-ekf", "reduced-srekf", "ekf-load", "gsf-load",
@@ -53,9 +53,9 @@ def _paths(root: Path, sc: str, est: str) -> tuple[Path, Path, Path]:
 
 
 def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` then ``tmp`` renamed over ``path`` (:func:`pmsm.io.atomic_path`: flushed, and a killed
+    """``write(tmp)`` then ``tmp`` renamed over ``path`` (:func:`pmsm.io.files.atomic_path`: flushed, and a killed
     writer's temporary removed by the next write)."""
-    from pmsm.io import atomic_path
+    from pmsm.io.files import atomic_path
 
     with atomic_path(path) as tmp:
         write(tmp)
@@ -63,7 +63,7 @@ def _atomic(path: Path, write) -> None:
 
 def run_cell(root: Path, sc: str, est: str, runs: int) -> dict:
     """One cell: computed, or read back when stored with the same runs and seed."""
-    from pmsm.bound import posterior_crb
+    from pmsm.studies.bound import posterior_crb
 
     jpath, cpath, rpath = _paths(root, sc, est)
     if jpath.exists():
@@ -136,7 +136,7 @@ def efficiency_table(records: list[dict], estimators: list[str]) -> str:
 def plot_curves(root: Path, records: list[dict], estimators: list[str], path: Path) -> None:
     import matplotlib
 
-    from pmsm.plotting import save_figure
+    from pmsm.report.figures import save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

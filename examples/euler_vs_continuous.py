@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.model import g
-from pmsm.params import DriveConfig, NoiseModel, coeffs
-from pmsm.plants import continuous_step, make_continuous_params
-from pmsm.simulation import simulate
+from pmsm.loop.simulation import simulate
+from pmsm.model.dynamics import g
+from pmsm.model.params import DriveConfig, NoiseModel, coeffs
+from pmsm.truth.plants import continuous_step, make_continuous_params
 
 STATES = ("i_alpha", "i_beta", "omega", "theta")
 
@@ -59,7 +59,7 @@ def render(result: dict) -> str:
 
 
 def main() -> None:
-    from pmsm.report import replace_block
+    from pmsm.report.tables import replace_block
 
     path = Path("docs/results/euler_vs_continuous.json")
     if "--render-only" in sys.argv:

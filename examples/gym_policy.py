@@ -65,8 +65,8 @@ def cem(venv, args, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, l
 
 def compare(args, weights: Path) -> dict:
     """PI and the learned policy in a study on the same runs, paired."""
-    from pmsm.metrics import paired_comparison
-    from pmsm.simulation import run_study
+    from pmsm.loop.metrics import paired_comparison
+    from pmsm.loop.simulation import run_study
 
     kw = {"estimator": args.estimator, "runs": args.eval_runs, "seed": args.eval_seed, "horizon_s": args.eval_horizon}
     pi = run_study(args.scenario, controller="pi", **kw)
@@ -128,8 +128,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     from pmsm.controllers.linear import save_policy
     from pmsm.gym import PMSMVectorEnv
-    from pmsm.report import replace_block
-    from pmsm.scenarios import get_scenario
+    from pmsm.report.tables import replace_block
+    from pmsm.truth.scenarios import get_scenario
 
     t0 = time.perf_counter()
     venv = PMSMVectorEnv(
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> dict:
     )  # next-step auto-reset: a run that ends early (diverged) is reset and its rewards no longer counted
     W, b, history = cem(venv, args, np.random.default_rng(args.train_seed))
     train_s = time.perf_counter() - t0
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     pi_train = run_study(args.scenario, estimator=args.estimator, runs=args.runs, seed=args.train_seed,
                          horizon_s=args.horizon)  # fmt: skip

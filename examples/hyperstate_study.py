@@ -10,7 +10,7 @@ Two measurements, both on the study seed's common random numbers:
 
 Writes docs/results/hyperstate.json and the ``hyperstate`` blocks of docs/hyperstate.md. The same study as a
 study file: studies/hyperstate_study.toml (the decisions replay is its ``hyperstate-decisions`` analysis,
-:func:`pmsm.analyses.hyperstate_decisions`).
+:func:`pmsm.studies.analyses.hyperstate_decisions`).
 
     python examples/hyperstate_study.py [--runs 2000] [--traj 20] [--estimator ekf|gsf]
 """
@@ -21,10 +21,10 @@ import argparse
 import json
 from pathlib import Path
 
-from pmsm.analyses import hyperstate_decisions as decisions
-from pmsm.metrics import mcnemar_exact, paired_difference
-from pmsm.report import replace_block
-from pmsm.simulation import run_study
+from pmsm.loop.metrics import mcnemar_exact, paired_difference
+from pmsm.loop.simulation import run_study
+from pmsm.report.tables import replace_block
+from pmsm.studies.analyses import hyperstate_decisions as decisions
 
 VARIANTS = ("dual", "dual-h", "dual-h34")
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import run_study, simulate
+from pmsm.loop.simulation import run_study, simulate
+from pmsm.truth.scenarios import get_scenario
 
 RUNS = 50
 TIMES_S = (0.25, 0.5, 1.0, 2.0)

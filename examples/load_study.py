@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from pmsm.estimators.ekf_load import P0_LOAD, Q_LOAD
-from pmsm.metrics import mcnemar_exact, mean_sem, paired_difference
-from pmsm.report import paired_table, replace_block, results_table
-from pmsm.simulation import StudyResult, run_study, simulate
+from pmsm.loop.metrics import mcnemar_exact, mean_sem, paired_difference
+from pmsm.loop.simulation import StudyResult, run_study, simulate
+from pmsm.report.tables import paired_table, replace_block, results_table
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = "docs/results/load.json"
@@ -224,7 +224,7 @@ def figure(path: Path) -> None:
     """Run 0 of load-step (seed 0) on ekf and on ekf-load: speed, load and angle error."""
     import matplotlib
 
-    from pmsm.plotting import save_figure
+    from pmsm.report.figures import save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -24,10 +24,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pmsm.metrics import mcnemar_exact, paired_difference
-from pmsm.report import replace_block, results_table
-from pmsm.scenarios import Scenario, get_scenario
-from pmsm.simulation import StudyResult, run_study
+from pmsm.loop.metrics import mcnemar_exact, paired_difference
+from pmsm.loop.simulation import StudyResult, run_study
+from pmsm.report.tables import replace_block, results_table
+from pmsm.truth.scenarios import Scenario, get_scenario
 
 SEED = 0
 KEEP = ("run", "loss", "wrong_direction", "diverged", "rmse_omega", "rmse_theta", "nees_mean")

@@ -32,9 +32,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mpf_flux_checks import at_speed
 
-from pmsm.params import DriveConfig
-from pmsm.report import replace_block
-from pmsm.simulation import run_study, simulate
+from pmsm.loop.simulation import run_study, simulate
+from pmsm.model.params import DriveConfig
+from pmsm.report.tables import replace_block
 
 SEED = 1000
 GAINS = (10.0, 30.0, 60.0, 100.0, 300.0, 1000.0)  # k = gamma Psi_pm^2 [1/s]
@@ -82,7 +82,7 @@ def mpf_tuning(scale: float) -> list[dict]:
 
 def impoverishment(path: Path, big: int) -> dict:
     """The angle error of one run against each filter's own two-sigma band."""
-    from pmsm.plotting import save_figure
+    from pmsm.report.figures import save_figure
 
     cells = {
         "mpf, exact, 256 particles": ("mpf", {"theta_jitter": 0.0}),

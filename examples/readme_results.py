@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.plotting import plot_loss_distributions, plot_trajectory
-from pmsm.report import replace_block, results_table
-from pmsm.scenarios import scenario_names
-from pmsm.simulation import run_study, simulate
+from pmsm.loop.simulation import run_study, simulate
+from pmsm.report.figures import plot_loss_distributions, plot_trajectory
+from pmsm.report.tables import replace_block, results_table
+from pmsm.truth.scenarios import scenario_names
 
 
 def main() -> None:

@@ -13,7 +13,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from pmsm.report_html import write_report
+from pmsm.report.html import write_report
 
 FLAGS = (
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

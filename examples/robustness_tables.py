@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pmsm.columns import fmt
-from pmsm.report import count_ci, paired_table, replace_block
-from pmsm.results import store_records
+from pmsm.loop.columns import fmt
+from pmsm.report.tables import count_ci, paired_table, replace_block
+from pmsm.studies.results import store_records
 
 STUDY = "docs/results/robustness_study"
 RARE = "docs/results/robustness_rare"
@@ -106,7 +106,7 @@ def plot_loss(root: Path, scenarios: list[str], path: Path) -> None:
     """Per scenario and estimator (PI): median loss and the 5-95% range of the runs, log scale."""
     import matplotlib
 
-    from pmsm.plotting import save_figure
+    from pmsm.report.figures import save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -35,10 +35,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pmsm.params import DriveConfig, coeffs, psd_factor
-from pmsm.report import replace_block
-from pmsm.scenarios import Scenario, get_scenario, scenario_names
-from pmsm.simulation import estimate_offline, simulate
+from pmsm.loop.simulation import estimate_offline, simulate
+from pmsm.model.params import DriveConfig, coeffs, psd_factor
+from pmsm.report.tables import replace_block
+from pmsm.truth.scenarios import Scenario, get_scenario, scenario_names
 
 SEED, RUN = 0, 3
 SCENARIOS = scenario_names("seed")  # the seed's three (docs/model.md, 'Seed scenarios')

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from pmsm.columns import summarize
-from pmsm.report import paired_table, results_table
-from pmsm.results import paired_records, store_records
-from pmsm.study import limit_runs, run_study_file
-from pmsm.studyfile import Study, load_study
+from pmsm.loop.columns import summarize
+from pmsm.report.tables import paired_table, results_table
+from pmsm.studies.results import paired_records, store_records
+from pmsm.studies.study import limit_runs, run_study_file
+from pmsm.studies.studyfile import Study, load_study
 
 STORED = ("run", "loss", "speed_loss", "wrong_direction", "diverged")  # columns of docs/results/study_runs
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
-from pmsm.params import DriveConfig, coeffs
+from pmsm.model.params import DriveConfig, coeffs
 
 # numba compiles on the first call: no per-example deadline, a moderate number of examples
 settings.register_profile(
@@ -38,7 +38,7 @@ def co(drive):
 @pytest.fixture(scope="session")
 def ekf_study():
     """PI + 4-state EKF, easy scenario: 200 runs of 0.25 s (2000 steps) with seed 1."""
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     return run_study(
         EASY, estimator="ekf", controller="pi", runs=NEES_RUNS, horizon_s=NEES_HORIZON_S, seed=NEES_SEED, threads=2
@@ -48,7 +48,7 @@ def ekf_study():
 @pytest.fixture(scope="session")
 def reduced_study():
     """PI + reduced-order EKF, same scenario, runs, horizon and seed as :func:`ekf_study`."""
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     return run_study(
         EASY,
@@ -68,7 +68,7 @@ def recorded_data():
     Returns ``(y, u, x)``: ``y`` (N, 2) the true currents plus N(0, R) noise drawn by numpy (seed 11),
     ``u`` (N, 2) the applied voltages (last row, never applied, set to 0) and ``x`` (N, 4) the truth.
     """
-    from pmsm.simulation import simulate
+    from pmsm.loop.simulation import simulate
 
     tr = simulate("seed-ptheta-1", seed=3, horizon_s=0.05)
     x = np.column_stack([tr.data[c] for c in ("i_alpha", "i_beta", "omega", "theta")])

@@ -1,4 +1,4 @@
-"""The block engine (pmsm.blocks) against the per-run path: bit for bit, for every registered plug-in (with its
+"""The block engine (pmsm.loop.blocks) against the per-run path: bit for bit, for every registered plug-in (with its
 own block form, or lane by lane from its single step), whatever the block size and the number of threads;
 divergence masked run by run."""
 
@@ -12,12 +12,12 @@ import pytest
 from pmsm.controllers import CONTROLLERS
 from pmsm.controllers.pi import make_params as pi_params
 from pmsm.controllers.pi import pi_block_init, pi_block_step, pi_init, pi_step
-from pmsm.engine import METRICS, LoopSpec, kernels
 from pmsm.estimators import ESTIMATORS
-from pmsm.jit import kernel
-from pmsm.plants import PLANTS
-from pmsm.plugins import Controller
-from pmsm.simulation import run_study
+from pmsm.loop.engine import METRICS, LoopSpec, kernels
+from pmsm.loop.simulation import run_study
+from pmsm.numerics.jit import kernel
+from pmsm.plugins.contracts import Controller
+from pmsm.truth.plants import PLANTS
 
 #: the seed's easy and two-humped cases, a load step, a reversal through zero, and the inverter scenario
 #: (computation delay, dead time, sensor offset, gain and quantization)

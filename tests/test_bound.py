@@ -12,7 +12,10 @@ from conftest import EASY
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pmsm.bound import (
+from pmsm.loop.simulation import run_study, simulate
+from pmsm.model.dynamics import jacobian_A
+from pmsm.model.params import DriveConfig, NoiseModel, coeffs
+from pmsm.studies.bound import (
     VARYING,
     crb_recursion,
     information_weight,
@@ -20,10 +23,7 @@ from pmsm.bound import (
     posterior_crb,
     spread_information,
 )
-from pmsm.model import jacobian_A
-from pmsm.params import DriveConfig, NoiseModel, coeffs
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import run_study, simulate
+from pmsm.truth.scenarios import get_scenario
 
 C = np.hstack([np.eye(2), np.zeros((2, 2))])
 SEED_Q = DriveConfig().noise.Q_array
@@ -404,7 +404,7 @@ def test_docs_tables_and_quoted_figures_follow_from_the_stored_results():
 def test_psd_factor_and_forward_substitution(rank, seed):
     """The two small kernels the recursion uses: F F' = S for PSD S of any rank 0..4 (F lower triangular), and
     L X = B solved by forward substitution."""
-    from pmsm.linalg import lower_solve_into, psd_sqrt_into
+    from pmsm.numerics.linalg import lower_solve_into, psd_sqrt_into
 
     rng = np.random.default_rng(seed)
     G = rng.normal(size=(4, rank))

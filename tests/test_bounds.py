@@ -1,4 +1,4 @@
-"""Physical ranges (pmsm.bounds): one table, rendered in docs/bounds.md, read by the drive configuration, the
+"""Physical ranges (pmsm.model.bounds): one table, rendered in docs/bounds.md, read by the drive configuration, the
 scenario files and the command line; a value no drive has is one line naming the key, the value and the range."""
 
 from __future__ import annotations
@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from pmsm.bounds import BOUNDS, STATE_KINDS, Bound, check, markdown_table, problem
 from pmsm.cli import main
-from pmsm.params import DriveConfig, MotorParams, NoiseModel
-from pmsm.scenarios import SCENARIOS
-from pmsm.scenarios import parse_scenario as _parse
-from pmsm.studyfile import load_study
+from pmsm.model.bounds import BOUNDS, STATE_KINDS, Bound, check, markdown_table, problem
+from pmsm.model.params import DriveConfig, MotorParams, NoiseModel
+from pmsm.studies.studyfile import load_study
+from pmsm.truth.scenarios import SCENARIOS
+from pmsm.truth.scenarios import parse_scenario as _parse
 
 ROOT = Path(__file__).resolve().parents[1]
 PRIOR = "[prior]\nx0 = [0.0, 0.0, 1.0, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n"

@@ -3,7 +3,7 @@
 numba caches every closed loop on disk. A process that loads several loops from that cache must run each one's
 own machine code: two loops of one factory with equal argument types once got the same symbol when separate
 processes compiled them, and a later process that needed both ran the first for the second (``pi,oracle``
-gave PI's numbers twice; :func:`pmsm.jit._qualify`). These tests start from an empty cache, fill it from
+gave PI's numbers twice; :func:`pmsm.numerics.jit._qualify`). These tests start from an empty cache, fill it from
 separate processes, one cell each (as a user's earlier commands would), then run every registered controller,
 estimator and plant together in one process and compare each cell's per-run rows with its own run, bit for bit.
 """
@@ -21,8 +21,8 @@ import pytest
 
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
-from pmsm.plants import PLANTS
-from pmsm.store import Store
+from pmsm.studies.store import Store
+from pmsm.truth.plants import PLANTS
 
 SCENARIO = "seed-ptheta-1"  # the angle roughly known: every controller and estimator turns it within 0.05 s
 RUNS = 3

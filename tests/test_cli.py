@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from pmsm.cli import main
-from pmsm.io import read_recorded, write_table
+from pmsm.io.files import write_table
+from pmsm.io.recorded import read_recorded
 
 JSON_KEYS = {
     "scenario", "controller", "estimator", "runs", "horizon_s", "seed", "loss_mean", "loss_sem", "loss_median",
@@ -33,8 +34,8 @@ def test_scenarios_lists_everything(capsys):
     """Every registered name, each with its description, under its heading, and nothing else."""
     from pmsm.controllers import CONTROLLERS
     from pmsm.estimators import ESTIMATORS
-    from pmsm.registry import PLANTS
-    from pmsm.scenarios import SCENARIOS
+    from pmsm.plugins.registry import PLANTS
+    from pmsm.truth.scenarios import SCENARIOS
 
     code, out, _ = run(capsys, "scenarios")
     assert code == 0
@@ -128,7 +129,7 @@ def test_compare_table_of_a_scenario_file(capsys, tmp_path):
     from importlib import resources
 
     f = tmp_path / "mine.toml"
-    f.write_text((resources.files("pmsm") / "scenario_library" / "seed-ptheta-1.toml").read_text())
+    f.write_text((resources.files("pmsm.truth") / "scenario_library" / "seed-ptheta-1.toml").read_text())
     args = ["compare", "--scenario", f"{f},seed-ptheta-10", "--estimator", "ekf", "--runs", "2", "--horizon", "0.01"]
     code, out, err = run(capsys, *args)
     assert code == 0, err
@@ -138,7 +139,7 @@ def test_compare_table_of_a_scenario_file(capsys, tmp_path):
 
 
 def test_compare_json_matches_the_api(capsys):
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     _, out, _ = run(
         capsys, "compare", "--scenario", "seed-ptheta-10", "--runs", "5", "--horizon", "0.05", "--seed", "7", "--json"
@@ -172,7 +173,7 @@ ESTIMATE_COLUMNS = ["t", "i_alpha", "i_beta", "omega", "theta", "var_i_alpha", "
 
 
 def _table(path):
-    """A written table as name -> array (CSV, Parquet or MAT), read independently of pmsm.io."""
+    """A written table as name -> array (CSV, Parquet or MAT), read independently of pmsm.io.files."""
     import pyarrow.parquet as pq
     import scipy.io as sio
 
@@ -296,7 +297,7 @@ def test_tune_ranks_every_grid_point_on_common_runs(capsys):
     assert len(recs) == 4 and {(r["v"], r["lam"]) for r in recs} == {(1e-4, 0), (1e-4, 100), (1e-3, 0), (1e-3, 100)}
     scores = [r["score"] for r in recs]
     assert scores == sorted(scores)
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     best = recs[0]
     res = run_study(
@@ -317,7 +318,7 @@ def test_estimator_options_reach_the_estimators(capsys, tmp_path, monkeypatch):
                        "particles=16", "--runs", "3", "--horizon", "0.01", "--json")  # fmt: skip
     assert code == 0
     assert [(r["estimator"], r["option"]) for r in json.loads(out)] == [("gsf", "default"), ("mpf", "particles=16")]
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     ref = run_study("seed-ptheta-10", estimator="mpf", runs=3, horizon_s=0.01, estimator_options={"particles": 16})
     assert json.loads(out)[1]["loss_mean"] == ref.summary["loss_mean"]
@@ -329,7 +330,7 @@ def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
     span = tmp_path / "span.csv"  # 200 rows 10 ms apart: resampled, 16,000 rows (80 per row, within bounds)
     rows = "".join(f"{k * 0.01:.2f},0.1,0.1,1,1\n" for k in range(200))
     span.write_text("t,i_alpha,i_beta,u_alpha,u_beta\n" + rows)
-    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 10**6)
+    monkeypatch.setattr("pmsm.loop.simulation.available_memory", lambda: 10**6)
     code, _, err = run(capsys, "estimate", str(span), "--resample", "--out", str(tmp_path / "e.csv"))
     assert code == 2 and "resampling" in err and "15921 samples needs about" in err and err.count("\n") == 1
     assert not (tmp_path / "e.csv").exists()
@@ -340,7 +341,7 @@ def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
     def exhausted(*args, **kwargs):
         raise MemoryError
 
-    monkeypatch.setattr("pmsm.simulation.simulate", exhausted)
+    monkeypatch.setattr("pmsm.loop.simulation.simulate", exhausted)
     code, _, err = run(capsys, "simulate", "--horizon", "0.01", "--out", str(tmp_path / "r.csv"))
     assert (code, err) == (2, "error: out of memory; lower --horizon\n")
 
@@ -351,14 +352,14 @@ def test_a_swallowed_ctrl_c_is_still_an_interruption(capsys, monkeypatch):
     vanished entirely is raised again at the next progress update."""
     import signal
 
-    from pmsm.console import INTERRUPT, Progress
+    from pmsm.io.console import INTERRUPT, Progress
 
     def compile_interrupted(*args, **kwargs):
         with contextlib.suppress(KeyboardInterrupt):  # as the ctypes callback does
             signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
         raise RuntimeError("no compiled object yet for <Library 'run_blocks'>")
 
-    monkeypatch.setattr("pmsm.study.run_study_file", compile_interrupted)
+    monkeypatch.setattr("pmsm.studies.study.run_study_file", compile_interrupted)
     code, _, err = run(capsys, "compare", "--scenario", "seed-ptheta-1", "--runs", "2", "--horizon", "0.01")
     assert code == 130 and err.startswith("interrupted; ") and err.count("\n") == 1
     INTERRUPT.pending = True
@@ -372,7 +373,7 @@ def test_compare_names_its_options_not_study_file_keys(capsys, tmp_path):
     from importlib import resources
 
     f = tmp_path / "same.toml"
-    f.write_text((resources.files("pmsm") / "scenario_library" / "seed-ptheta-1.toml").read_text())
+    f.write_text((resources.files("pmsm.truth") / "scenario_library" / "seed-ptheta-1.toml").read_text())
     code, _, err = run(capsys, "compare", "--scenario", f"seed-ptheta-1,{f}", "--runs", "2", "--horizon", "0.01")
     assert (code, err) == (2, "error: --scenario: scenario 'seed-ptheta-1' appears twice\n")
 
@@ -382,7 +383,7 @@ def test_a_full_disk_is_one_line_naming_the_file_and_the_mend(capsys, tmp_path, 
     file of that name is kept whole."""
     import errno
 
-    import pmsm.io as pio
+    import pmsm.io.files as pio
 
     n = 50
     rng = np.random.default_rng(0)
@@ -410,7 +411,7 @@ def test_scenarios_format_is_a_valid_scenario_and_the_text_readme_shows(capsys):
     (docs/scenarios.md shows the same text), and `pmsm scenarios --help` must say where the format is."""
     from pathlib import Path
 
-    from pmsm.scenarios import FORMAT, parse_scenario
+    from pmsm.truth.scenarios import FORMAT, parse_scenario
 
     code, out, _ = run(capsys, "scenarios", "--format")
     assert code == 0 and out == FORMAT

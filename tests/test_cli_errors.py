@@ -1,6 +1,6 @@
 """The bad-input corpus: every command, every kind of mistake, answered in one line.
 
-Each case runs ``pmsm.cli.main`` in a fresh folder holding the same small workspace (recordings, configurations,
+Each case runs ``pmsm.cli.app.main`` in a fresh folder holding the same small workspace (recordings, configurations,
 a file and a folder to misuse) and asserts: exit code 2, exactly one line on stderr, starting ``error:`` and
 naming the problem, no traceback, nothing on stdout, and the workspace unchanged (no file created, removed or
 modified). A few cases run as real processes (the console script's path to the same answer, and Ctrl-C).
@@ -21,7 +21,7 @@ import pytest
 import scipy.io as sio
 
 from pmsm.cli import main
-from pmsm.io import write_table
+from pmsm.io.files import write_table
 
 DT = 125e-6
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The column schema (pmsm.columns): the per-run rows, the records and every table come from one definition.
+"""The column schema (pmsm.loop.columns): the per-run rows, the records and every table come from one definition.
 
 A metric added by one ``register_metric`` call, here a test-only one, must reach the stored rows, the cell
 records, the CLI table, the generated Markdown table and the HTML report without any edit to the engine, the
@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pmsm import columns
-from pmsm.columns import FIGURES, METRICS, RUN_COLUMNS, Column, Figure, RunColumn, register_metric, summarize
-from pmsm.engine import METRICS as ENGINE_METRICS
+from pmsm.loop import columns
+from pmsm.loop.columns import FIGURES, METRICS, RUN_COLUMNS, Column, Figure, RunColumn, register_metric, summarize
+from pmsm.loop.engine import METRICS as ENGINE_METRICS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,11 +99,11 @@ def test_register_metric_refuses_an_accumulated_or_duplicate_column():
 
 def test_a_new_metric_reaches_rows_records_and_every_table(extra_metric, tmp_path, capsys):
     from pmsm.cli import main
-    from pmsm.report import results_table
-    from pmsm.report_html import render_report
-    from pmsm.store import Store
-    from pmsm.study import run_study_file
-    from pmsm.studyfile import parse_study
+    from pmsm.report.html import render_report
+    from pmsm.report.tables import results_table
+    from pmsm.studies.store import Store
+    from pmsm.studies.study import run_study_file
+    from pmsm.studies.studyfile import parse_study
 
     text = 'name = "m"\nscenarios = ["seed-ptheta-0.01"]\nestimators = ["ekf"]\ncontrollers = ["pi"]\n'
     text += "runs = 6\nhorizon_s = 0.05\nseed = 1\n"

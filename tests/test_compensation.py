@@ -1,4 +1,4 @@
-"""The drive's dead-time compensation (pmsm.inverter.compensate): the estimate against the phase-by-phase
+"""The drive's dead-time compensation (pmsm.truth.inverter.compensate): the estimate against the phase-by-phase
 formula written out in numpy, what reaches the motor and the estimator, and what it is for in the loop."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pmsm.inverter import ActuatorParams, compensate, dead_time_error, dead_time_estimate
-from pmsm.params import DriveConfig, coeffs
-from pmsm.simulation import run_study
+from pmsm.loop.simulation import run_study
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.truth.inverter import ActuatorParams, compensate, dead_time_error, dead_time_estimate
 
 CO = coeffs(DriveConfig())
 currents = st.floats(-5.0, 5.0, allow_nan=False)

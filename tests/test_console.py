@@ -8,7 +8,7 @@ import json
 import pytest
 
 from pmsm.cli import main
-from pmsm.console import Column, Progress, render_table
+from pmsm.io.console import Column, Progress, render_table
 
 COLS = [Column("name", 0, "<"), Column("a", 1), Column("bb", 3), Column("ccc", 2)]
 ROWS = [["first", "1", "22", "333"], ["second-row", "10", "2", "3"]]
@@ -96,7 +96,7 @@ def test_progress_in_a_log_is_a_line_per_interval(monkeypatch):
     log = io.StringIO()
     p = Progress(log)
     clock = iter([0.0, 1.0, 11.0, 12.0, 25.0])
-    monkeypatch.setattr("pmsm.console.time.monotonic", lambda: next(clock))
+    monkeypatch.setattr("pmsm.io.console.time.monotonic", lambda: next(clock))
     p.start("cell", 100)  # t = 0
     p.update(10)  # t = 1: too soon
     p.update(20)  # t = 11: a line
@@ -127,8 +127,8 @@ def test_progress_goes_to_stderr_and_stdout_stays_json(capsys, monkeypatch):
 def test_compare_wide_shows_every_per_cell_figure_of_the_json(capsys, monkeypatch):
     """README says --wide shows every column; lost lock and the speed loss were in --json only. Every per-cell
     figure of a record is in the wide table (the ones common to the scenario in its title), speeds with rpm."""
-    from pmsm.cli import _fmt
-    from pmsm.params import DriveConfig, rpm
+    from pmsm.loop.columns import fmt as _fmt
+    from pmsm.model.params import DriveConfig, rpm
 
     argv = ["compare", "--scenario", "seed-ptheta-0.01", "--runs", "4", "--horizon", "0.01", "--estimator", "ekf"]
     with pytest.raises(SystemExit):

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from pmsm.cli import main
-from pmsm.studyfile import parse_study
+from pmsm.studies.studyfile import parse_study
 
 TINY = ["--scenario", "seed-ptheta-1", "--estimator", "ekf", "--runs", "4", "--horizon", "0.05", "--seed", "3"]
 DEFAULT_GAINS = ["--copt", "Pi=3", "--copt", "Ii=0.00375", "--copt", "Pu=20", "--copt", "Iu=0.5"]

@@ -10,10 +10,10 @@ from scipy.optimize import minimize
 
 from pmsm.controllers import CONTROLLERS, cautious, dual, lqg
 from pmsm.controllers.lq import dlq_gain
-from pmsm.linalg import inv2, sandwich_add4
-from pmsm.model import g, input_matrix, jacobian_A, jacobian_A_into
-from pmsm.params import DriveConfig, coeffs
-from pmsm.simulation import run_study
+from pmsm.loop.simulation import run_study
+from pmsm.model.dynamics import g, input_matrix, jacobian_A, jacobian_A_into
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.numerics.linalg import inv2, sandwich_add4
 
 OMEGA_BAR = 1.0015
 X_NAN = np.full(4, np.nan)  # the true state: only oracles may read it

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pmsm.report import replace_block, results_table
+from pmsm.report.tables import replace_block, results_table
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -56,7 +56,7 @@ def test_replace_block(tmp_path):
 
 
 def test_study_tables_are_rendered_from_the_stored_results():
-    from pmsm.report import paired_table
+    from pmsm.report.tables import paired_table
 
     study = json.loads((ROOT / "docs/results/study.json").read_text())
     text = RESULTS.read_text()
@@ -75,7 +75,7 @@ def test_study_paired_tests_follow_from_the_stored_runs():
     """Recompute every paired comparison in README from the per-run outcomes stored beside it."""
     import pyarrow.parquet as pq
 
-    from pmsm.metrics import mcnemar_exact, paired_difference
+    from pmsm.loop.metrics import mcnemar_exact, paired_difference
 
     study = json.loads((ROOT / "docs/results/study.json").read_text())
 
@@ -100,7 +100,7 @@ def test_stored_study_runs_are_reproduced_by_the_current_code(controller, estima
     """The stored per-run outcomes are what today's code computes (runs 0, 1 and 124, the first mirror run)."""
     import pyarrow.parquet as pq
 
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     t = pq.read_table(ROOT / "docs/results/study_runs" / f"seed-ptheta-10__{controller}__{estimator}.parquet")
     stored = {k: t[k].to_numpy() for k in t.column_names}
@@ -171,7 +171,7 @@ def test_cli_doc_lists_every_json_key_of_compare(capsys):
 
 
 def test_cli_doc_lists_every_trajectory_column():
-    from pmsm.engine import TRAJECTORY
+    from pmsm.loop.engine import TRAJECTORY
 
     assert _keys_in(_block(CLI_DOC.read_text(), "trajectory-columns")) == list(TRAJECTORY)
 
@@ -216,7 +216,7 @@ def test_first_run_compile_time_is_rendered_from_the_stored_measurement():
     first_run = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(first_run)
     rec = json.loads((ROOT / "docs/results/first_run.json").read_text())
-    from pmsm.scenarios import SCENARIOS
+    from pmsm.truth.scenarios import SCENARIOS
 
     assert rec["cells"] == 2 * len(SCENARIOS) and rec["cold_s"] > rec["warm_s"] > 0  # the main job as it is now
     assert _block(README.read_text(), "first-run") == first_run.render(rec)
@@ -374,7 +374,7 @@ def test_controllers_stored_runs_are_the_table():
 
 
 def test_controllers_reading_quotes_the_stored_figures():
-    from pmsm.metrics import mcnemar_exact, paired_difference
+    from pmsm.loop.metrics import mcnemar_exact, paired_difference
 
     text = _flat(_block(CONTROLLERS_DOC.read_text(), "controllers-reading"))
     hard = "seed-ptheta-10"
@@ -493,8 +493,8 @@ def test_controllers_gsf_paragraph_quotes_the_stored_studies():
 
 
 def test_readme_lists_the_scenario_library():
-    from pmsm.report import scenario_table
-    from pmsm.scenarios import SCENARIOS
+    from pmsm.report.tables import scenario_table
+    from pmsm.truth.scenarios import SCENARIOS
 
     assert _block((ROOT / "docs" / "scenarios.md").read_text(), "scenarios") == scenario_table(SCENARIOS.values())
 

@@ -7,11 +7,11 @@ import math
 
 import pytest
 
-from pmsm.bounds import BOUNDS
 from pmsm.cli import main
 from pmsm.controllers.pi import make_params as pi_params
-from pmsm.params import DriveConfig, MotorParams, load_config, mechanical_rpm
-from pmsm.scenarios import SCENARIOS
+from pmsm.model.bounds import BOUNDS
+from pmsm.model.params import DriveConfig, MotorParams, load_config, mechanical_rpm
+from pmsm.truth.scenarios import SCENARIOS
 
 CUSTOM = {
     "motor": {"Ld": 0.003, "Lq": 0.0045, "p": 3, "J": 0.05},
@@ -109,7 +109,7 @@ def test_a_failed_template_write_leaves_the_old_file(capsys, tmp_path, monkeypat
     def broken(config):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr("pmsm.cli_drive.template_text", broken)
+    monkeypatch.setattr("pmsm.cli.drive.template_text", broken)
     code, _, err = _run(capsys, "drive", "--template", str(out), "--force")
     assert code == 2 and "No space left on device" in err and err.count("\n") == 1
     assert out.read_text() == "mine\n" and [p.name for p in tmp_path.iterdir()] == ["drive.json"]

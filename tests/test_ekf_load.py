@@ -21,10 +21,10 @@ from test_gsf import mixture_moments
 from pmsm.estimators.ekf_load import ekf_load_init, ekf_load_step
 from pmsm.estimators.ekf_load import make_params as ekf_load_params
 from pmsm.estimators.gsf import _merge, gaussian_sum_ekf_load, split_prior
-from pmsm.model import g, jacobian_A
-from pmsm.params import DriveConfig, coeffs
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import estimate_offline, run_study, simulate
+from pmsm.loop.simulation import estimate_offline, run_study, simulate
+from pmsm.model.dynamics import g, jacobian_A
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.truth.scenarios import get_scenario
 
 H5 = np.hstack([np.eye(2), np.zeros((2, 3))])
 
@@ -35,7 +35,7 @@ def g5(co, x, u):
 
 
 def jacobian_A5(co, x):
-    """``dg5/dx``: the 4-state Jacobian (pmsm.model, itself checked by finite differences in test_model)
+    """``dg5/dx``: the 4-state Jacobian (pmsm.model.dynamics, itself checked by finite differences in test_model)
     with the load's column ``-p dt / J`` on the speed row, and 1 for the random walk."""
     A = np.zeros((5, 5))
     A[:4, :4] = jacobian_A(co, x[:4].copy())
@@ -409,7 +409,7 @@ def test_published_belief_is_consistent_under_load(scenario, estimator):
 
 def test_pmsm_estimate_writes_the_load_columns(loaded_data, tmp_path, capsys):
     from pmsm.cli import main
-    from pmsm.io import write_table
+    from pmsm.io.files import write_table
 
     y, u, d = loaded_data
     rec = tmp_path / "rec.csv"
@@ -449,7 +449,7 @@ def _doc_block(name: str) -> str:
 
 
 def test_load_doc_tables_are_rendered_from_the_stored_results(load_results, load_study_module):
-    from pmsm.report import paired_table, results_table
+    from pmsm.report.tables import paired_table, results_table
 
     assert _doc_block("load-tuning") == load_study_module["tuning_table"](load_results["tuning"])
     assert _doc_block("load-study") == results_table(load_results["study"]["records"])

@@ -13,10 +13,10 @@ from numba import njit
 
 from pmsm.controllers.pi import make_params as pi_params
 from pmsm.controllers.pi import pi_init, pi_law
-from pmsm.engine import METRICS, TRAJECTORY
-from pmsm.plugins import Controller
-from pmsm.scenarios import Scenario
-from pmsm.simulation import run_study, simulate
+from pmsm.loop.engine import METRICS, TRAJECTORY
+from pmsm.loop.simulation import run_study, simulate
+from pmsm.plugins.contracts import Controller
+from pmsm.truth.scenarios import Scenario
 
 H_SHORT = 0.05  # 400 steps
 N_SHORT = 400
@@ -115,7 +115,7 @@ def test_progress_and_sink_see_every_chunk(short_study):
 
 def _process_noise(d: dict) -> np.ndarray:
     """x_{t+1} - g(x_t, u_t) of a recorded run, model (3) written out with the test system's coefficients."""
-    from pmsm.params import DriveConfig, coeffs
+    from pmsm.model.params import DriveConfig, coeffs
 
     co = coeffs(DriveConfig())
     ia, ib, w, th = (d[c] for c in ("i_alpha", "i_beta", "omega", "theta"))
@@ -195,7 +195,7 @@ def test_true_initial_states_follow_the_prior():
 
 
 def test_isfinite_of_a_sum_survives_the_project_fastmath_flags():
-    from pmsm.jit import kernel
+    from pmsm.numerics.jit import kernel
 
     @kernel(cache=False)
     def nonfinite(x):
@@ -326,14 +326,15 @@ def test_run_study_rejects_bad_arguments(kwargs, pattern):
 
 
 def test_closed_loop_kernels_have_the_same_identity_in_every_process():
-    """numba caches a closure under a hash of its cells; pmsm.jit gives the plug-ins' kernels process-independent
-    identities so that the closed loop is cached on disk (a new process loads it instead of compiling it)."""
+    """numba caches a closure under a hash of its cells; pmsm.numerics.jit gives the plug-ins' kernels
+    process-independent identities so that the closed loop is cached on disk (a new process loads it instead
+    of compiling it)."""
     import subprocess
     import sys
 
     code = (
-        "from pmsm.engine import LoopSpec, kernels\n"
-        "from pmsm.registry import PLANTS\n"
+        "from pmsm.loop.engine import LoopSpec, kernels\n"
+        "from pmsm.plugins.registry import PLANTS\n"
         "from pmsm.estimators import ESTIMATORS\n"
         "from pmsm.controllers import CONTROLLERS\n"
         "k = kernels(LoopSpec(PLANTS['euler-ab'], ESTIMATORS['ekf'], CONTROLLERS['pi']))\n"
@@ -342,13 +343,13 @@ def test_closed_loop_kernels_have_the_same_identity_in_every_process():
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120) for _ in range(2)]
     out = [r.stdout.split() for r in runs]
     assert all(r.returncode == 0 for r in runs), runs[0].stderr
-    assert out[0] == out[1] and out[0][0].startswith("pmsm:pmsm.engine:_compile.<locals>.run_one:")
+    assert out[0] == out[1] and out[0][0].startswith("pmsm:pmsm.loop.engine:_compile.<locals>.run_one:")
     assert out[0][2] == "FunctionCache"  # cached on disk, not NullCache
 
 
 def test_a_closure_over_a_plain_numba_function_is_not_cached():
     """Its cells would hash differently in every process: caching it would only grow the cache."""
-    from pmsm.jit import kernel
+    from pmsm.numerics.jit import kernel
 
     plain = njit(lambda x: x + 1.0)
 
@@ -371,7 +372,7 @@ def test_concurrent_cache_saves_never_send_a_key_to_another_entrys_code(tmp_path
     from an index without the other's entry, and their four writes interleave as index A, index B, data B,
     data A. numba numbers data files by the index it read, so both take file 1 and key B ends up on A's code;
     the project's files are named by their key."""
-    from pmsm.jit import _KeyedDataFile
+    from pmsm.numerics.jit import _KeyedDataFile
 
     def interleaved(name_of) -> tuple:
         f = _KeyedDataFile(str(tmp_path), name_of.__name__, "stamp")
@@ -408,7 +409,7 @@ def test_an_index_entry_from_a_module_that_is_gone_is_a_cache_miss_not_an_error(
 
     from numba.core.caching import IndexDataCacheFile
 
-    from pmsm.jit import _KeyedDataFile
+    from pmsm.numerics.jit import _KeyedDataFile
 
     gone = types.ModuleType("pmsm_test_gone_module")
     exec("class Params:\n    pass", gone.__dict__)
@@ -430,14 +431,14 @@ def test_each_closed_loop_runs_its_own_code_when_two_processes_cached_them(tmp_p
     """PI and the oracle (one factory's closures, equal argument types: both take ``PIParams``), each compiled
     and cached by its own process from an empty cache, then loaded together by a third: each must run its own
     code. numba names a symbol after the qualified name, the argument types and a per-process counter, so
-    without the identity's digest in the name (:func:`pmsm.jit._qualify`) both loops got one symbol and the
+    without the identity's digest in the name (:func:`pmsm.numerics.jit._qualify`) both loops got one symbol and the
     third process ran PI's loop for the oracle (``pmsm compare --controller pi,oracle``: PI's loss twice)."""
     import subprocess
     import sys
 
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "NUMBA_NUM_THREADS": "1"}
     code = (
-        "import sys\nfrom pmsm.simulation import run_study\nfor c in sys.argv[1:]:\n"
+        "import sys\nfrom pmsm.loop.simulation import run_study\nfor c in sys.argv[1:]:\n"
         f"    r = run_study({EASY!r}, controller=c, runs=4, horizon_s={H_SHORT}, seed=5, threads=1)\n"
         "    print(r.per_run['speed_loss'].sum().hex())\n"
     )

@@ -11,10 +11,10 @@ from conftest import NEES_HORIZON_S, NEES_RUNS
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy import stats
 
-from pmsm.model import g, jacobian_A
-from pmsm.params import DriveConfig, coeffs
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import estimate_offline
+from pmsm.loop.simulation import estimate_offline
+from pmsm.model.dynamics import g, jacobian_A
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.truth.scenarios import get_scenario
 
 
 def wrap(a):
@@ -223,7 +223,7 @@ def test_reduced_ekf_nees_is_near_two(reduced_study):
 def test_nees_recomputed_from_a_recorded_trajectory(estimator, first):
     """The engine's NEES metric is the mean over t = 1..N of e' P^-1 e over the estimated states, with the
     full covariances rebuilt by the offline filter (bit-identical beliefs) and the angle error wrapped."""
-    from pmsm.simulation import simulate
+    from pmsm.loop.simulation import simulate
 
     tr = simulate("seed-ptheta-1", estimator=estimator, seed=2, run=1, horizon_s=0.05)
     d = tr.data

@@ -25,8 +25,8 @@ from pmsm.cli import main
 from pmsm.export import ARM_TOLERANCE, ESTIMATOR_EXPORTS, export_library
 from pmsm.export.arm import APT_PACKAGES, arm_check, missing_tools
 from pmsm.export.host import CHECK_FLAGS, build_host_library, compiler, replay
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import simulate
+from pmsm.loop.simulation import simulate
+from pmsm.truth.scenarios import get_scenario
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no host C compiler (gcc or $CC) to build the export")
 
@@ -133,8 +133,8 @@ def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals
     and lost-lock counts within the double study's 95% intervals and no belief covariance loses definiteness.
     The suite runs 100 runs (PMSM_EXPORT_RUNS); docs/export.md has 1,000 runs of every pair on two scenarios."""
     from pmsm.export.host import closed_loop
-    from pmsm.metrics import wilson_interval
-    from pmsm.simulation import run_study
+    from pmsm.loop.metrics import wilson_interval
+    from pmsm.loop.simulation import run_study
 
     scenario, n = "seed-ptheta-10", CLOSED_LOOP_RUNS
     ref = run_study(scenario, estimator="gsf", controller="pi", runs=n, seed=0, threads=2).per_run

@@ -11,9 +11,9 @@ import pytest
 from test_estimators import wrap
 
 from pmsm.estimators.flux_observer import W_PHI, W_XA, W_XB, flux_init, flux_step, make_params, pll_update
-from pmsm.model import g
-from pmsm.params import DriveConfig, coeffs
-from pmsm.simulation import estimate_offline, run_study, simulate
+from pmsm.loop.simulation import estimate_offline, run_study, simulate
+from pmsm.model.dynamics import g
+from pmsm.model.params import DriveConfig, coeffs
 
 
 def run_observer(p, x0, y, u):
@@ -233,7 +233,7 @@ def test_in_the_loop_with_every_controller(controller):
 
 def test_pmsm_estimate_runs_it_offline(capsys, tmp_path, recorded_data):
     from pmsm.cli import main
-    from pmsm.io import write_table
+    from pmsm.io.files import write_table
 
     y, u, _ = recorded_data
     rec = tmp_path / "rec.parquet"

@@ -12,10 +12,10 @@ from test_estimators import filterpy_bank_step, make_filterpy_ekf, wrap
 
 from pmsm.estimators.gsf import _merge, gaussian_sum_ekf, gsf_init, gsf_step, split_prior
 from pmsm.estimators.gsf import make_params as gsf_make_params
-from pmsm.model import g
-from pmsm.params import DriveConfig, coeffs
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import estimate_offline, run_study, simulate
+from pmsm.loop.simulation import estimate_offline, run_study, simulate
+from pmsm.model.dynamics import g
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.truth.scenarios import get_scenario
 
 
 def mixture_moments(X, P, w):
@@ -185,7 +185,7 @@ def test_gsf_rows_do_not_depend_on_chunking_or_threads():
 
 def _g_numpy(co, X, u):
     """Model (3) for a batch of states (N, 4), transcribed from docs/model.md, 'The Euler model (3)' independently of
-    pmsm.model."""
+    pmsm.model.dynamics."""
     s, c = np.sin(X[:, 3]), np.cos(X[:, 3])
     return np.column_stack(
         [

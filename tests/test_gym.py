@@ -16,11 +16,11 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
 from pmsm.controllers.pi import make_params, pi_dq  # noqa: E402
-from pmsm.engine import METRICS  # noqa: E402
 from pmsm.gym import ENV_IDS, PMSMEnv, PMSMVectorEnv, observation_names  # noqa: E402
-from pmsm.jit import kernel  # noqa: E402
-from pmsm.params import DriveConfig, MotorParams, VoltageLimit  # noqa: E402
-from pmsm.simulation import simulate  # noqa: E402
+from pmsm.loop.engine import METRICS  # noqa: E402
+from pmsm.loop.simulation import simulate  # noqa: E402
+from pmsm.model.params import DriveConfig, MotorParams, VoltageLimit  # noqa: E402
+from pmsm.numerics.jit import kernel  # noqa: E402
 
 H = 0.3  # s: 2,400 samples, past the lost-lock window's start (0.25 s)
 SHORT = 0.002  # s: 16 samples
@@ -236,7 +236,7 @@ def test_registered_ids_make_both_environments():
 
 
 def test_divergence_terminates_with_finite_returns():
-    """A drive that diverges within the physical ranges (pmsm.bounds: the lightest rotor, J = 1e-7 kg m^2, and
+    """A drive that diverges within the physical ranges (pmsm.model.bounds: the lightest rotor, J = 1e-7 kg m^2, and
     the highest voltage limit, 1e5 V): the run stops where the engine would, the observation stays finite and
     inside its space, the reward finite, and info says why."""
     cfg = DriveConfig(motor=MotorParams(J=1e-7), limit=VoltageLimit(u_max=1e5))
@@ -317,7 +317,7 @@ def test_bad_vector_arguments_and_actions_are_one_line():
 
 
 def test_importing_pmsm_does_not_import_gymnasium():
-    code = "import sys, pmsm, pmsm.simulation, pmsm.engine; print('gymnasium' in sys.modules)"
+    code = "import sys, pmsm, pmsm.loop.simulation, pmsm.loop.engine; print('gymnasium' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "False"
 
@@ -365,7 +365,7 @@ def test_the_linear_controllers_runs_are_the_policys_episodes_bit_for_bit(policy
 
 def test_the_linear_controller_runs_in_a_study_with_its_default_weights():
     from pmsm.controllers.linear import DEFAULT_WEIGHTS, load_policy
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     pol = load_policy(DEFAULT_WEIGHTS)
     assert pol["trained"]["by"].startswith("examples/gym_policy.py") and pol["observe"] == "belief"

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from pmsm.controllers import CONTROLLERS
-from pmsm.engine import replay_kernel
-from pmsm.params import DriveConfig
-from pmsm.simulation import estimate_offline, simulate
+from pmsm.loop.engine import replay_kernel
+from pmsm.loop.simulation import estimate_offline, simulate
+from pmsm.model.params import DriveConfig
 
 DUAL, DUAL_H, DUAL_H34 = (CONTROLLERS[n] for n in ("dual", "dual-h", "dual-h34"))
 

@@ -11,11 +11,11 @@ from scipy import stats
 from test_ekf_load import filterpy_load_step, make_filterpy_load_ekf
 from test_estimators import wrap
 
-from pmsm.engine import offline_kernel
 from pmsm.estimators.imm import EKF_IMM, make_params
-from pmsm.params import DriveConfig
-from pmsm.plugins import AUX
-from pmsm.simulation import simulate
+from pmsm.loop.engine import offline_kernel
+from pmsm.loop.simulation import simulate
+from pmsm.model.params import DriveConfig
+from pmsm.plugins.contracts import AUX
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def test_imm_costs_less_than_ekf_load_without_a_load_and_follows_a_step_better()
     load it pays less than half of what the single random walk of ekf-load pays, and after a 0.5 N m step it
     follows the load with a lower loss still (its tuning runs: 405 and 1,611; ekf-load at seed 0, 50 runs:
     1,570 and 2,749)."""
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     def loss(scenario, estimator):
         r = run_study(scenario, estimator=estimator, controller="pi", runs=20, seed=1000, threads=2)

@@ -1,4 +1,4 @@
-"""Tests for pmsm.io: recorded-data reading, atomic table writing and the incremental Parquet sink."""
+"""Tests for pmsm.io.files: recorded-data reading, atomic table writing and the incremental Parquet sink."""
 
 from __future__ import annotations
 
@@ -17,15 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pmsm.io import (
-    REQUIRED_COLUMNS,
-    ParquetSink,
-    Recorded,
-    RecordedDataError,
-    read_recorded,
-    recover_parts,
-    write_table,
-)
+from pmsm.io.files import ParquetSink, recover_parts, write_table
+from pmsm.io.recorded import REQUIRED_COLUMNS, Recorded, RecordedDataError, read_recorded
 
 HEADER = ",".join(REQUIRED_COLUMNS)
 REQ = "required: " + ", ".join(REQUIRED_COLUMNS)
@@ -166,7 +159,7 @@ def test_parquet_numeric_strings_and_ints(tmp_path: Path) -> None:
 def test_simulated_trajectory_columns_read_back(tmp_path: Path) -> None:
     """A trajectory table (engine TRAJECTORY columns, u = NaN in the last row) reads back as recorded data, its
     measured currents y_alpha, y_beta as the measurement (its i_alpha, i_beta are the true currents)."""
-    from pmsm.engine import TRAJECTORY
+    from pmsm.loop.engine import TRAJECTORY
 
     n = 20
     rng = np.random.default_rng(3)
@@ -468,7 +461,7 @@ def test_write_table_interrupted_csv_keeps_old_file(tmp_path: Path) -> None:
 
 
 def test_write_table_interrupted_parquet_keeps_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import pmsm.io as pio
+    import pmsm.io.files as pio
 
     p = tmp_path / "x.parquet"
     write_table(p, _cols(5))
@@ -543,7 +536,7 @@ def test_sink_keeps_rows_after_killed_process(tmp_path: Path) -> None:
     code = textwrap.dedent(
         f"""
         import os, numpy as np
-        from pmsm.io import ParquetSink
+        from pmsm.io.files import ParquetSink
         sink = ParquetSink({str(p)!r})
         for k in range(3):
             run = np.arange(k * 3, (k + 1) * 3)
@@ -616,7 +609,7 @@ def test_mat_output_round_trip_is_exact(tmp_path: Path) -> None:
 def test_csv_written_in_blocks_is_the_same_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     cols = _cols(50)
     write_table(tmp_path / "one.csv", cols)
-    monkeypatch.setattr("pmsm.io._CSV_ROWS_PER_BLOCK", 7)
+    monkeypatch.setattr("pmsm.io.files._CSV_ROWS_PER_BLOCK", 7)
     write_table(tmp_path / "blocks.csv", cols)
     assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "blocks.csv").read_bytes()
 
@@ -634,7 +627,7 @@ def _rec(t) -> Recorded:
 
 
 def test_time_step_check() -> None:
-    from pmsm.io import check_time_step
+    from pmsm.io.timebase import check_time_step
 
     check_time_step(_rec(np.arange(10) * 125e-6), 125e-6)
     check_time_step(_rec(np.arange(10) * 125e-6 * (1 + 5e-4)), 125e-6)  # within rtol = 1e-3
@@ -658,7 +651,7 @@ def test_time_step_check() -> None:
 
 
 def test_resample_holds_voltages_and_interpolates_currents() -> None:
-    from pmsm.io import resample
+    from pmsm.io.timebase import resample
 
     rec = Recorded(
         t=np.array([0.0, 2.0, 4.0]),
@@ -681,7 +674,7 @@ def test_resample_holds_voltages_and_interpolates_currents() -> None:
 
 
 def test_read_memory_estimates_the_row_count(tmp_path: Path) -> None:
-    from pmsm.io import read_memory
+    from pmsm.io.timebase import read_memory
 
     write_table(tmp_path / "r.csv", _cols(2000))
     write_table(tmp_path / "r.parquet", _cols(2000))
@@ -699,7 +692,7 @@ def test_a_full_disk_names_the_file_and_the_mend_and_keeps_the_old_file(tmp_path
     to do; pyarrow's own text ("Error writing bytes to file. Detail: [errno 28] ...") names neither."""
     import errno
 
-    import pmsm.io as pio
+    import pmsm.io.files as pio
 
     for ext in (".csv", ".parquet"):
         p = tmp_path / f"x{ext}"
@@ -722,7 +715,7 @@ def test_a_full_disk_names_the_file_and_the_mend_and_keeps_the_old_file(tmp_path
 
 
 def test_a_write_error_of_pyarrow_without_errno_attribute_is_recognised(tmp_path: Path, monkeypatch) -> None:
-    import pmsm.io as pio
+    import pmsm.io.files as pio
 
     def full(*args, **kwargs):
         raise pa.ArrowIOError("Error writing bytes to file. Detail: [errno 28] No space left on device")
@@ -733,7 +726,7 @@ def test_a_write_error_of_pyarrow_without_errno_attribute_is_recognised(tmp_path
 
 
 def _temp_of(pid: int, name: str = "run.csv") -> str:
-    from pmsm.io import _host_tag
+    from pmsm.io.files import _host_tag
 
     return f".{name}.{_host_tag()}-{pid}.0123456789ab.tmp"
 
@@ -745,7 +738,7 @@ def test_a_killed_writers_temporary_is_removed_by_the_next_write_into_its_folder
         f"""
         import sys, time
         from pathlib import Path
-        from pmsm.io import atomic_path
+        from pmsm.io.files import atomic_path
         with atomic_path(Path({str(tmp_path / "run.csv")!r})) as tmp:
             tmp.write_bytes(b"x" * 100000)
             print(tmp.name, flush=True)
@@ -772,7 +765,7 @@ def test_a_killed_writers_temporary_is_removed_by_the_next_write_into_its_folder
 
 
 def test_only_this_hosts_temporaries_are_judged_by_their_pid(tmp_path: Path) -> None:
-    from pmsm.io import remove_stale_temporaries
+    from pmsm.io.files import remove_stale_temporaries
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait(timeout=30)

@@ -92,10 +92,12 @@ def _unrolled_cases():
 def test_unrolled_module_is_generated_from_the_patterns():
     from pathlib import Path
 
-    from pmsm.controllers import riccati_unrolled
-    from pmsm.controllers.lq import unrolled_module_source
+    from riccati_codegen import unrolled_module_source
 
-    assert Path(riccati_unrolled.__file__).read_text() == unrolled_module_source(), "run python -m pmsm.controllers.lq"
+    from pmsm.controllers import riccati_unrolled
+
+    stored = Path(riccati_unrolled.__file__).read_text()
+    assert stored == unrolled_module_source(), "run python tools/riccati_codegen.py"
 
 
 @pytest.mark.parametrize("case", [0, 1], ids=["lqg", "cautious"])
@@ -145,7 +147,7 @@ def test_patterns_hold_every_zero_of_the_controllers_models():
     at random beliefs, with a constant request and with one that changes within the horizon (the affine
     columns)."""
     from pmsm.controllers import cautious, lqg
-    from pmsm.params import DriveConfig
+    from pmsm.model.params import DriveConfig
 
     cfg = DriveConfig()
     rng = np.random.default_rng(5)
@@ -182,7 +184,9 @@ def test_patterns_hold_every_zero_of_the_controllers_models():
 
 
 def test_unrolled_source_rejects_unsupported_shapes():
-    from pmsm.controllers.lq import pattern, unrolled_source
+    from riccati_codegen import unrolled_source
+
+    from pmsm.controllers.lq import pattern
 
     with pytest.raises(ValueError, match="m <= 2"):
         unrolled_source("k", pattern("11", "11"), pattern("111", "111"), 0)
@@ -193,10 +197,10 @@ def test_unrolled_source_rejects_unsupported_shapes():
 
 
 def test_work_array_views_are_the_reshapes_they_replace():
-    """pmsm.linalg.view2 / view3 (the controllers' matrices in their work array) read and write ws in place."""
+    """pmsm.numerics.linalg.view2 / view3 (the controllers' matrices in their work array) read and write ws in place."""
     from numba import njit
 
-    from pmsm.linalg import view2, view3
+    from pmsm.numerics.linalg import view2, view3
 
     @njit
     def carve(ws):

@@ -154,8 +154,8 @@ def test_every_reference_into_the_model_names_a_section():
 
 
 def test_model_states_the_test_system_as_the_code_does():
-    """docs/model.md's parameter table is the defaults of pmsm.params.DriveConfig, value for value."""
-    from pmsm.params import DriveConfig
+    """docs/model.md's parameter table is the defaults of pmsm.model.params.DriveConfig, value for value."""
+    from pmsm.model.params import DriveConfig
 
     d = DriveConfig()
     text = MODEL.read_text()
@@ -210,9 +210,14 @@ def _is_module(name: str) -> bool:
 
 
 def test_module_name_check_can_fail():
-    text = "`pmsm.engine.kernels`, `pmsm.engines`, `pmsm.store.Store.nothing`, src/pmsm/nowhere.py\n"
+    text = "`pmsm.loop.engine.kernels`, `pmsm.engines`, `pmsm.studies.store.Store.nothing`, src/pmsm/nowhere.py\n"
     text += "```\nsrc/pmsm/\n  engine.py  nowhere2.py\n```\n"
-    assert unknown_names(text) == ["pmsm.engines", "pmsm.store.Store.nothing", "src/pmsm/nowhere.py", "nowhere2.py"]
+    assert unknown_names(text) == [
+        "pmsm.engines",
+        "pmsm.studies.store.Store.nothing",
+        "src/pmsm/nowhere.py",
+        "nowhere2.py",
+    ]
 
 
 def test_architecture_names_only_modules_that_exist():

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from pmsm.columns import summarize
-from pmsm.metrics import Rate, mean_sem, wilson_interval
+from pmsm.loop.columns import summarize
+from pmsm.loop.metrics import Rate, mean_sem, wilson_interval
 
 
 @pytest.mark.parametrize(
@@ -134,7 +134,7 @@ def test_summarize_when_every_run_diverged():
 
 
 def test_paired_difference_matches_a_paired_t_test():
-    from pmsm.metrics import paired_difference
+    from pmsm.loop.metrics import paired_difference
 
     rng = np.random.default_rng(3)
     a = rng.normal(1.0, 1.0, 200)
@@ -146,7 +146,7 @@ def test_paired_difference_matches_a_paired_t_test():
 
 
 def test_mcnemar_exact_counts_discordant_pairs():
-    from pmsm.metrics import mcnemar_exact
+    from pmsm.loop.metrics import mcnemar_exact
 
     a = np.array([1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1], bool)
     b = np.array([0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1], bool)

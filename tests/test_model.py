@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pmsm.model import (
+from pmsm.model.dynamics import (
     g,
     g_dq,
     input_matrix,
@@ -19,7 +19,7 @@ from pmsm.model import (
     reduced_g,
     reduced_h,
 )
-from pmsm.params import DriveConfig, MotorParams, coeffs
+from pmsm.model.params import DriveConfig, MotorParams, coeffs
 
 finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False)
 states = st.tuples(finite, finite, st.floats(-30.0, 30.0), st.floats(-4.0, 4.0)).map(np.array)

@@ -15,10 +15,10 @@ from test_gsf import _particle_posteriors
 
 from pmsm.estimators import mpf
 from pmsm.estimators.mpf import MPFParams, make_params, mpf_init, mpf_step, systematic_resample
-from pmsm.params import DriveConfig, coeffs
-from pmsm.rng import new_stream, normals
-from pmsm.scenarios import get_scenario
-from pmsm.simulation import estimate_offline, run_study, simulate
+from pmsm.loop.simulation import estimate_offline, run_study, simulate
+from pmsm.model.params import DriveConfig, coeffs
+from pmsm.numerics.rng import new_stream, normals
+from pmsm.truth.scenarios import get_scenario
 
 
 def correlated_noise():
@@ -446,7 +446,7 @@ def test_keeps_the_runs_the_ekf_loses_at_p_theta_10():
 
 def test_pmsm_estimate_runs_it_offline(capsys, tmp_path, recorded_data):
     from pmsm.cli import main
-    from pmsm.io import write_table
+    from pmsm.io.files import write_table
 
     y, u, _ = recorded_data
     rec = tmp_path / "rec.csv"

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pmsm.metrics import mcnemar_exact, wilson_interval
-from pmsm.report import results_table
+from pmsm.loop.metrics import mcnemar_exact, wilson_interval
+from pmsm.report.tables import results_table
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs/estimators.md"
@@ -91,7 +91,7 @@ def test_mpf_rmse_is_within_5_percent_of_the_ekf_in_the_easy_scenario(checks):
 
 
 def test_stored_mpf_runs_are_reproduced_by_the_current_code():
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     stored = _runs("mpf")
     res = run_study("seed-ptheta-10", estimator="mpf", runs=2, seed=0, threads=1)

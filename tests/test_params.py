@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from pmsm.params import DriveConfig, MotorParams, NoiseModel, VoltageLimit, coeffs, default_drive, psd_factor
+from pmsm.model.params import DriveConfig, MotorParams, NoiseModel, VoltageLimit, coeffs, default_drive, psd_factor
 
 
 def sig5(x: float) -> str:
@@ -94,7 +94,7 @@ def test_non_positive_physical_parameters_are_rejected(field, value):
         MotorParams(**{field: value})
     msg = str(info.value)
     assert field in msg
-    assert "is outside" in msg  # the physical range of pmsm.bounds, which starts above 0
+    assert "is outside" in msg  # the physical range of pmsm.model.bounds, which starts above 0
 
 
 def test_negative_friction_rejected_zero_allowed():
@@ -199,7 +199,7 @@ def test_psd_factor_of_a_full_covariance():
 
 def test_a_field_given_twice_in_a_configuration_is_refused():
     """JSON readers keep the last of two equal keys silently; a drive file that says Rs twice is refused."""
-    from pmsm.params import config_from_json
+    from pmsm.model.params import config_from_json
 
     with pytest.raises(ValueError, match=r"^cfg: field 'Rs' is given twice in one object; give each field once$"):
         config_from_json('{"motor": {"Rs": 0.28, "Ls": 0.003465, "Rs": 5}}', "cfg")

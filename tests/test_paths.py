@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pmsm.paths import check_output_dir, check_output_file, same_file
+from pmsm.io.paths import check_output_dir, check_output_file, same_file
 
 
 def _listing(root: Path) -> list[str]:

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from pmsm.params import DriveConfig
-from pmsm.simulation import simulate
+from pmsm.loop.simulation import simulate
+from pmsm.model.params import DriveConfig
 
 PI_GAINS = (3.0, 0.00375, 20.0, 0.5)  # Pi, Ii, Pu, Iu (docs/model.md, 'The PI cascade')
 M = DriveConfig().motor

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pmsm.params import DriveConfig
-from pmsm.simulation import simulate
+from pmsm.loop.simulation import simulate
+from pmsm.model.params import DriveConfig
 
 RUNS = 6
 HORIZON_S = 1.0  # 8000 steps: 48,000 noise samples

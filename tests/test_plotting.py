@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pmsm.engine import TRAJECTORY
-from pmsm.simulation import Trajectory
+from pmsm.loop.engine import TRAJECTORY
+from pmsm.loop.simulation import Trajectory
 
 
 def _trajectory(n: int = 60) -> Trajectory:
@@ -26,8 +26,8 @@ def test_a_figure_that_fails_part_way_leaves_the_old_one_in_place(tmp_path: Path
     one: the figure is written beside it and renamed only when complete."""
     import matplotlib.figure
 
-    from pmsm.io import WriteError
-    from pmsm.plotting import plot_trajectory
+    from pmsm.io.files import WriteError
+    from pmsm.report.figures import plot_trajectory
 
     p = tmp_path / "fig.png"
     plot_trajectory(_trajectory(), p)
@@ -47,7 +47,7 @@ def test_a_figure_that_fails_part_way_leaves_the_old_one_in_place(tmp_path: Path
 
 @pytest.mark.parametrize(("ext", "magic"), [(".png", b"\x89PNG"), (".pdf", b"%PDF"), (".svg", b"<?xml")])
 def test_the_format_follows_the_final_name_not_the_temporary(tmp_path: Path, ext: str, magic: bytes) -> None:
-    from pmsm.plotting import plot_trajectory
+    from pmsm.report.figures import plot_trajectory
 
     p = tmp_path / f"fig{ext}"
     plot_trajectory(_trajectory(), p)
@@ -57,7 +57,7 @@ def test_the_format_follows_the_final_name_not_the_temporary(tmp_path: Path, ext
 
 def _drawn(monkeypatch, draw) -> list:
     """The figure's axes' y labels (the secondary rpm axes among them), as drawn."""
-    import pmsm.plotting as plotting
+    import pmsm.report.figures as plotting
 
     got = []
 
@@ -72,7 +72,7 @@ def _drawn(monkeypatch, draw) -> list:
 
 
 def test_the_trajectory_figure_has_dq_currents_the_load_of_a_load_aware_filter_and_rpm(monkeypatch, tmp_path):
-    from pmsm.plotting import _dq, plot_trajectory
+    from pmsm.report.figures import _dq, plot_trajectory
 
     tr = _trajectory()
     tr.data["T_L_hat"][:] = np.nan  # an estimator that estimates no load
@@ -88,6 +88,6 @@ def test_the_trajectory_figure_has_dq_currents_the_load_of_a_load_aware_filter_a
 
 
 def test_rpm_is_the_shaft_speed_of_the_electrical_speed():
-    from pmsm.params import rpm
+    from pmsm.model.params import rpm
 
     assert rpm(2 * np.pi * 4, 4.0) == pytest.approx(60.0)  # one electrical turn per second per pole pair

@@ -12,8 +12,8 @@ import pytest
 import pmsm
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
-from pmsm.plugins import Controller, Estimator, Plant
-from pmsm.registry import PLANTS, Registry, close_names, unknown_name
+from pmsm.plugins.contracts import Controller, Estimator, Plant
+from pmsm.plugins.registry import PLANTS, Registry, close_names, unknown_name
 
 REGISTRIES = {"estimator": (ESTIMATORS, Estimator), "controller": (CONTROLLERS, Controller), "plant": (PLANTS, Plant)}
 
@@ -51,7 +51,7 @@ def test_listing_names_imports_no_numba():
         "    c.main(['scenarios'])",
         "except SystemExit:",
         "    pass",
-        "print('numba' in sys.modules, 'pmsm.plugins' in sys.modules)",
+        "print('numba' in sys.modules, 'pmsm.plugins.contracts' in sys.modules)",
     ])  # fmt: skip
     proc = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=60)
     lines = proc.stdout.strip().splitlines()

@@ -11,8 +11,8 @@ import pytest
 from _chromium import find_chromium, inspect_page
 
 from pmsm.cli import main
-from pmsm.study import run_study_file
-from pmsm.studyfile import parse_study
+from pmsm.studies.study import run_study_file
+from pmsm.studies.studyfile import parse_study
 
 TEXT = """
 name = "report-test"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from pmsm.rng import ESTIMATOR, PLANT, new_stream, normal, normals, stream_key, uniform
+from pmsm.numerics.rng import ESTIMATOR, PLANT, new_stream, normal, normals, stream_key, uniform
 
 MASK = (1 << 64) - 1
 GAMMA = 0x9E3779B97F4A7C15

@@ -11,9 +11,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pmsm.results import store_records
-from pmsm.study import run_chunk, tasks_of
-from pmsm.studyfile import load_study
+from pmsm.studies.results import store_records
+from pmsm.studies.study import run_chunk, tasks_of
+from pmsm.studies.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -202,7 +202,7 @@ def test_main_job_time_is_the_stored_one():
     wall = sum(r["wall_s"] for r in cells if r["controller"] == "pi" and r["estimator"] in ("ekf", "gsf"))
     n = sum(1 for r in cells if r["controller"] == "pi" and r["estimator"] in ("ekf", "gsf"))
     text = _flat(README.read_text())
-    from pmsm.scenarios import SCENARIOS
+    from pmsm.truth.scenarios import SCENARIOS
 
     stored = {r["scenario"] for r in cells}
     added = sorted(s for s in SCENARIOS if s not in stored)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pmsm.cli import main
-from pmsm.scenarios import SCENARIOS, Profile, ScenarioError, get_scenario, load_scenario, scenario_names
+from pmsm.truth.scenarios import SCENARIOS, Profile, ScenarioError, get_scenario, load_scenario, scenario_names
 
 DT = 125e-6
 LIBRARY = (

@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 
-from pmsm.simulation import estimate_offline, simulate
+from pmsm.loop.simulation import estimate_offline, simulate
 
 
 @pytest.mark.parametrize("estimator", ["ekf", "reduced-ekf", "gsf"])
@@ -25,7 +25,7 @@ def test_offline_filter_reproduces_the_closed_loop_beliefs(estimator):
 
 
 def test_salient_plant_with_equal_inductances_tracks_the_alpha_beta_plant():
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     kw = dict(controller="oracle", runs=4, horizon_s=0.25, seed=3)
     ab = run_study("seed-ptheta-0.01", plant="euler-ab", **kw).per_run
@@ -36,7 +36,7 @@ def test_salient_plant_with_equal_inductances_tracks_the_alpha_beta_plant():
 
 
 def test_load_torque_is_applied_and_rejected_by_the_speed_integrator():
-    from pmsm.params import DriveConfig
+    from pmsm.model.params import DriveConfig
 
     T_L = 0.5
     cfg = DriveConfig(T_L=T_L)
@@ -56,27 +56,27 @@ def test_load_torque_is_applied_and_rejected_by_the_speed_integrator():
 
 
 def test_memory_estimates_and_refusal(monkeypatch):
-    from pmsm.engine import METRICS, TRAJECTORY
-    from pmsm.simulation import check_memory, format_bytes, offline_memory, study_memory, trajectory_memory
+    from pmsm.loop.engine import METRICS, TRAJECTORY
+    from pmsm.loop.simulation import check_memory, format_bytes, offline_memory, study_memory, trajectory_memory
 
     assert study_memory(1000) == 1000 * 8 * (2 * len(METRICS) + 8)
     assert trajectory_memory(16000) == 16001 * len(TRAJECTORY) * 8
     assert trajectory_memory(16000, copies=3) == 3 * trajectory_memory(16000)
     assert offline_memory(10) == 10 * 8 * 25
     assert format_bytes(512) == "512 B" and format_bytes(7.28 * 2**40) == "7.28 TiB" and format_bytes(1536) == "1.5 KiB"
-    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 2**30)
+    monkeypatch.setattr("pmsm.loop.simulation.available_memory", lambda: 2**30)
     check_memory(2**30, "x", "fix")
     with pytest.raises(ValueError, match=r"^--runs 7 needs about 2 GiB of memory, but 1 GiB is available; lower it$"):
         check_memory(2**31, "--runs 7", "lower it")
     need = format_bytes(study_memory(99999999999))
     with pytest.raises(ValueError, match=rf"^runs=99999999999 needs about {re.escape(need)}"):
-        from pmsm.simulation import run_study
+        from pmsm.loop.simulation import run_study
 
         run_study("seed-ptheta-1", runs=99999999999)
 
 
 def test_available_memory_is_a_plausible_figure():
-    from pmsm.simulation import available_memory
+    from pmsm.loop.simulation import available_memory
 
     have = available_memory()
     assert have is not None and 2**26 < have < 2**50
@@ -99,14 +99,14 @@ def test_simulate_refuses_sizes_a_run_cannot_hold(kwargs, pattern):
 
 
 def test_run_indices_stay_below_2_to_the_63():
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     with pytest.raises(ValueError, match=r"run indices must stay below 2\^63"):
         run_study("seed-ptheta-1", runs=2, first_run=2**63 - 1, horizon_s=0.01)
 
 
 def test_diverged_at_finds_the_first_non_finite_belief():
-    from pmsm.simulation import diverged_at
+    from pmsm.loop.simulation import diverged_at
 
     xh = np.zeros((5, 4))
     Ph = np.zeros((5, 4, 4))

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pmsm.params import DriveConfig
-from pmsm.scenarios import get_scenario, scenario_names
-from pmsm.simulation import estimate_offline
+from pmsm.loop.simulation import estimate_offline
+from pmsm.model.params import DriveConfig
+from pmsm.truth.scenarios import get_scenario, scenario_names
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = scenario_names("seed")

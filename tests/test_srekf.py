@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from pmsm.estimators.srekf import sr_predict, sr_update
-from pmsm.linalg import lower_gram, tria_lower
-from pmsm.params import DriveConfig, MotorParams, coeffs, psd_factor
-from pmsm.scenarios import Scenario, scenario_names
-from pmsm.simulation import estimate_offline, run_study, simulate
+from pmsm.loop.simulation import estimate_offline, run_study, simulate
+from pmsm.model.params import DriveConfig, MotorParams, coeffs, psd_factor
+from pmsm.numerics.linalg import lower_gram, tria_lower
+from pmsm.truth.scenarios import Scenario, scenario_names
 
 SEED_SCENARIOS = tuple(scenario_names("seed"))
 
@@ -247,7 +247,7 @@ def test_in_the_loop_the_square_root_filters_reproduce_the_plain_ones(plain, sqr
 @pytest.mark.parametrize("estimator", ["srekf", "reduced-srekf", "ukf"])
 def test_pmsm_estimate_runs_the_new_estimators(tmp_path, capsys, estimator):
     from pmsm.cli import main
-    from pmsm.io import write_table
+    from pmsm.io.files import write_table
 
     y, u = recorded("seed-ptheta-1", horizon_s=0.05)
     t = np.arange(y.shape[0]) * 125e-6

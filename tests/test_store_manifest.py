@@ -13,8 +13,8 @@ import pyarrow.parquet as pq
 import pytest
 from test_study_store import cli  # the CLI in-process: (exit code, stdout, stderr)
 
-from pmsm.study import run_study_file
-from pmsm.studyfile import load_study, study_hash
+from pmsm.studies.study import run_study_file
+from pmsm.studies.studyfile import load_study, study_hash
 
 TEXT = """
 name = "m"
@@ -157,7 +157,7 @@ def test_a_truncated_cell_file_is_named_with_the_mend(good, tmp_path, capsys):
 
 def test_a_chunk_with_other_runs_is_named_when_the_cell_is_merged(tmp_path, capsys):
     """A chunk file whose rows are not the runs its name says: one line naming it, not a RuntimeError."""
-    from pmsm.store import Store
+    from pmsm.studies.store import Store
 
     f = tmp_path / "c.toml"
     f.write_text(TEXT + "chunk_runs = 1\n")
@@ -175,7 +175,7 @@ def test_a_chunk_with_other_runs_is_named_when_the_cell_is_merged(tmp_path, caps
 
 @pytest.mark.parametrize(("content", "needle"), [('{"rows": [{"a', "unreadable ("), ("[]", "not an analysis result")])
 def test_a_damaged_analysis_file_is_one_line_naming_it(content, needle, good, tmp_path):
-    from pmsm.store import Store
+    from pmsm.studies.store import Store
 
     src, _ = good
     store = tmp_path / "s"

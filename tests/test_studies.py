@@ -11,11 +11,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pmsm.report import paired_table, results_table
-from pmsm.results import store_records
-from pmsm.store import Store
-from pmsm.study import run_chunk, tasks_of
-from pmsm.studyfile import load_study
+from pmsm.report.tables import paired_table, results_table
+from pmsm.studies.results import store_records
+from pmsm.studies.store import Store
+from pmsm.studies.study import run_chunk, tasks_of
+from pmsm.studies.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -57,7 +57,7 @@ def test_controller_study_file_gives_readme_tables_from_the_stored_runs():
     stored = json.loads((ROOT / "docs/results/study.json").read_text())
     hard = "seed-ptheta-10"  # the short tables of docs/results.md: the hardest scenario, paired against PI + EKF
     assert _block("study", RESULTS) == results_table([r for r in records if r["scenario"] == hard])
-    from pmsm.results import paired_records
+    from pmsm.studies.results import paired_records
 
     tests = paired_records(study, rows)
     assert _block("study-tests", RESULTS) == paired_table(

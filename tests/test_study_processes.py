@@ -17,9 +17,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pmsm.simulation import run_study
-from pmsm.study import run_study_file
-from pmsm.studyfile import parse_study
+from pmsm.loop.simulation import run_study
+from pmsm.studies.study import run_study_file
+from pmsm.studies.studyfile import parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS, HORIZON, CHUNK, SEED = 240, 1.0, 12, 11

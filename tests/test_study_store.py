@@ -11,11 +11,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from pmsm.cli import main
-from pmsm.results import export_netcdf, open_study, store_records
-from pmsm.simulation import run_study
-from pmsm.store import Store
-from pmsm.study import run_study_file
-from pmsm.studyfile import parse_study
+from pmsm.loop.simulation import run_study
+from pmsm.studies.results import export_netcdf, open_study, store_records
+from pmsm.studies.store import Store
+from pmsm.studies.study import run_study_file
+from pmsm.studies.studyfile import parse_study
 
 TEXT = """
 name = "tiny"
@@ -236,7 +236,7 @@ def _one_line(code: int, out: str, err: str, *needles: str) -> None:
 def test_a_study_refused_for_memory_leaves_no_store(tmp_path, capsys, monkeypatch):
     """The memory check runs before the store exists (it used to leave a failed manifest that refused the
     corrected study), and its mend names the study file's keys."""
-    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 23 * 2**30)
+    monkeypatch.setattr("pmsm.loop.simulation.available_memory", lambda: 23 * 2**30)
     huge = tmp_path / "huge.toml"
     huge.write_text(SMALL.replace("runs = 2", "runs = 1000000000\nchunk_runs = 1000000000"))
     out = tmp_path / "d"
@@ -288,7 +288,9 @@ def test_a_study_failing_before_its_first_chunk_leaves_no_store(tmp_path, capsys
     code, text, err = cli(capsys, "study", "run", str(f), "--out", str(out), "--scheduler", "tcp://127.0.0.1:1")
     _one_line(code, text, err, "cannot reach the Dask scheduler at tcp://127.0.0.1:1")  # at once, not after 30 s
     assert not out.exists()
-    monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(ValueError("cannot reach the Dask scheduler")))
+    monkeypatch.setattr(
+        "pmsm.studies.schedulers.scheduler", _Unreachable(ValueError("cannot reach the Dask scheduler"))
+    )
     code, text, err = cli(capsys, "study", "run", str(f), "--out", str(out))
     _one_line(code, text, err, "cannot reach the Dask scheduler")
     assert not out.exists()  # the folder it created, with manifest, summary and lock, is gone
@@ -302,7 +304,7 @@ def test_a_study_failing_before_its_first_chunk_leaves_no_store(tmp_path, capsys
 
     code, _, _ = cli(capsys, "study", "run", str(f), "--out", str(out))
     assert code == 2 and theirs() == ["analysis", "analysis/notes.txt", "notes.txt"]  # only what was there before
-    monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(KeyboardInterrupt()))
+    monkeypatch.setattr("pmsm.studies.schedulers.scheduler", _Unreachable(KeyboardInterrupt()))
     code, _, err = cli(capsys, "study", "run", str(f), "--out", str(out))
     assert code == 130 and err == f"interrupted; no run had finished; nothing was kept in {out}\n"
     assert theirs() == ["analysis", "analysis/notes.txt", "notes.txt"]
@@ -325,7 +327,9 @@ def test_a_failing_resume_keeps_the_study_it_resumes(tiny, tmp_path, capsys, mon
     shutil.copytree(out, kept)
     (kept / f"{study.cells[0].id}.parquet").unlink()  # a cell to compute again
     before = sorted(p.name for p in kept.iterdir())
-    monkeypatch.setattr("pmsm.schedulers.scheduler", _Unreachable(ValueError("cannot reach the Dask scheduler")))
+    monkeypatch.setattr(
+        "pmsm.studies.schedulers.scheduler", _Unreachable(ValueError("cannot reach the Dask scheduler"))
+    )
     with pytest.raises(ValueError, match="cannot reach"):
         run_study_file(study, kept, progress=False)
     assert sorted(p.name for p in kept.iterdir()) == before
@@ -336,7 +340,7 @@ def test_a_failing_resume_keeps_the_study_it_resumes(tiny, tmp_path, capsys, mon
 def test_out_inside_a_store_or_empty_is_refused(tiny, tmp_path, capsys, monkeypatch):
     import shutil
 
-    from pmsm.studyfile import load_study
+    from pmsm.studies.studyfile import load_study
 
     _, src, _ = tiny
     outer = tmp_path / "outer"
@@ -398,7 +402,7 @@ def test_export_of_a_partial_store_says_how_much_is_there(tiny, tmp_path, capsys
 
 def test_open_study_refuses_a_dataset_larger_than_memory(tiny, monkeypatch):
     _, out, _ = tiny
-    monkeypatch.setattr("pmsm.simulation.available_memory", lambda: 1000)
+    monkeypatch.setattr("pmsm.loop.simulation.available_memory", lambda: 1000)
     with pytest.raises(ValueError, match=r"the dataset of .* \(4 grid cells x 30 runs x 14 columns\) needs about"):
         open_study(out)
 

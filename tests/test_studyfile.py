@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from pmsm.cli import main
-from pmsm.studyfile import load_study, parse_study, study_from_grid
+from pmsm.studies.studyfile import load_study, parse_study, study_from_grid
 
 FLAT = """
 name = "small"
@@ -132,7 +132,7 @@ BAD = [
     ('config = {T_L = "1"}', "config: T_L: Input should be a valid number, got the string '1'"),
     ('config = {noise = {Q = [1, 1, "1", 1]}}', "config: noise.Q: Q must be a 4x4 matrix or its 4 diagonal entries"),
     ("config = {limit = {kind = 1}}", "config: limit.kind"),
-    # and within the physical ranges of pmsm.bounds
+    # and within the physical ranges of pmsm.model.bounds
     ("config = {motor = {J = 1e-12}}", "config: motor.J: 1e-12 kg m^2 is outside [1e-07, 10000] kg m^2"),
     ("config = {motor = {p = 4.5}}", "config: motor.p: 4.5 is not a whole number; give one in [1, 100]"),
     ("config = {T_L = 1e300}", "config: T_L: 1e+300 N m is outside [-100000, 100000] N m"),
@@ -203,7 +203,7 @@ def test_a_config_file_is_read_as_strictly_as_config(tmp_path):
     ],
 )
 def test_a_config_file_gives_the_line_that_config_gives(tmp_path, capsys, name, text, needle):
-    """``config = "s.json"`` in a study goes through the reader of ``--config`` (pmsm.params.load_config): the
+    """``config = "s.json"`` in a study goes through the reader of ``--config`` (pmsm.model.params.load_config): the
     same refusal, naming the file as the study writes it; it ran with the string read as a number."""
     (tmp_path / name).write_text(text)
     f = tmp_path / "s.toml"

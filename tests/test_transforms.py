@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pmsm.transforms import clarke, inv_clarke, inv_park, park, wrap_angle
+from pmsm.model.transforms import clarke, inv_clarke, inv_park, park, wrap_angle
 
 values = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)
 angles = st.floats(min_value=-100.0, max_value=100.0, allow_nan=False)

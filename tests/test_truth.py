@@ -13,15 +13,15 @@ from scipy.integrate import solve_ivp
 
 from pmsm.controllers import lqg
 from pmsm.controllers.lq import NO_AFF, riccati_kernel, riccati_work_size
-from pmsm.engine import LOCK_MIN_S, LOCK_START_S
-from pmsm.inverter import dead_time_error
-from pmsm.model import g, g_dq
-from pmsm.params import Coeffs, DriveConfig, MotorParams, NoiseModel, coeffs
-from pmsm.plants import continuous_step, make_continuous_params
-from pmsm.plugins import Estimator
-from pmsm.scenarios import Prior, Profile, Scenario, Truth
-from pmsm.simulation import simulate
-from pmsm.transforms import clarke, inv_clarke, wrap_angle
+from pmsm.loop.engine import LOCK_MIN_S, LOCK_START_S
+from pmsm.loop.simulation import simulate
+from pmsm.model.dynamics import g, g_dq
+from pmsm.model.params import Coeffs, DriveConfig, MotorParams, NoiseModel, coeffs
+from pmsm.model.transforms import clarke, inv_clarke, wrap_angle
+from pmsm.plugins.contracts import Estimator
+from pmsm.truth.inverter import dead_time_error
+from pmsm.truth.plants import continuous_step, make_continuous_params
+from pmsm.truth.scenarios import Prior, Profile, Scenario, Truth
 
 DT = 125e-6
 QUIET = NoiseModel(Q=[0.0, 0.0, 0.0, 0.0], R=[0.0006, 0.0006])  # a deterministic plant, the seed's sensor
@@ -63,7 +63,7 @@ def test_continuous_plant_matches_solve_ivp_on_a_noiseless_trajectory():
 
 
 def test_rotated_sine_and_cosine_are_those_of_the_sum():
-    from pmsm.plants import _rotated
+    from pmsm.truth.plants import _rotated
 
     rng = np.random.default_rng(0)
     offsets = np.concatenate([rng.uniform(-0.1, 0.1, 100), rng.uniform(-2, 2, 100)])

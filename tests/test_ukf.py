@@ -24,10 +24,10 @@ from pmsm.estimators.ukf import (
     ukf_predict,
     unscented_kf,
 )
-from pmsm.model import g
-from pmsm.params import DriveConfig, MotorParams, coeffs
-from pmsm.scenarios import Scenario, get_scenario
-from pmsm.simulation import estimate_offline, run_study
+from pmsm.loop.simulation import estimate_offline, run_study
+from pmsm.model.dynamics import g
+from pmsm.model.params import DriveConfig, MotorParams, coeffs
+from pmsm.truth.scenarios import Scenario, get_scenario
 
 H = np.hstack([np.eye(2), np.zeros((2, 2))])
 

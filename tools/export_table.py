@@ -27,9 +27,9 @@ import numpy as np
 from pmsm.export import ESTIMATOR_EXPORTS, default_scenario, export_library
 from pmsm.export.arm import arm_check, missing_tools
 from pmsm.export.host import build_host_library, closed_loop, plugins
-from pmsm.metrics import wilson_interval
-from pmsm.report import replace_block
-from pmsm.simulation import run_study
+from pmsm.loop.metrics import wilson_interval
+from pmsm.loop.simulation import run_study
+from pmsm.report.tables import replace_block
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ("seed-ptheta-10", "load-step")

@@ -55,6 +55,9 @@ PRIOR = ["tests/test_engine.py::test_true_initial_states_follow_the_prior"]
 OWN_LOOP = ["tests/test_engine.py::test_each_closed_loop_runs_its_own_code_when_two_processes_cached_them"]
 
 
+DYN = "model/dynamics.py"  # the motor's equations
+
+
 @dataclass(frozen=True)
 class Mutation:
     name: str
@@ -66,39 +69,39 @@ class Mutation:
 
 M = [
     # --- model (3), g
-    Mutation("g: sign of the back-EMF in i_alpha", "model.py", "co.a * i_a + co.b * w * s + co.c * u_a,",
+    Mutation("g: sign of the back-EMF in i_alpha", DYN, "co.a * i_a + co.b * w * s + co.c * u_a,",
              "co.a * i_a - co.b * w * s + co.c * u_a,", (*MODEL, *PLANT)),
-    Mutation("g: sign of the back-EMF in i_beta", "model.py", "co.a * i_b - co.b * w * c + co.c * u_b,",
+    Mutation("g: sign of the back-EMF in i_beta", DYN, "co.a * i_b - co.b * w * c + co.c * u_b,",
              "co.a * i_b + co.b * w * c + co.c * u_b,", (*MODEL, *PLANT)),
-    Mutation("g: input of i_alpha dropped", "model.py", "co.b * w * s + co.c * u_a,",
+    Mutation("g: input of i_alpha dropped", DYN, "co.b * w * s + co.c * u_a,",
              "co.b * w * s + 0.0 * u_a,", (*MODEL, *PLANT)),
-    Mutation("g: torque term with + i_alpha sin", "model.py", "co.e * (i_b * c - i_a * s) - co.load * T_L,",
+    Mutation("g: torque term with + i_alpha sin", DYN, "co.e * (i_b * c - i_a * s) - co.load * T_L,",
              "co.e * (i_b * c + i_a * s) - co.load * T_L,", (*MODEL, *PLANT)),
-    Mutation("g: load torque sign", "model.py", "co.e * (i_b * c - i_a * s) - co.load * T_L,",
+    Mutation("g: load torque sign", DYN, "co.e * (i_b * c - i_a * s) - co.load * T_L,",
              "co.e * (i_b * c - i_a * s) + co.load * T_L,",
              (*MODEL, "tests/test_simulation.py::test_load_torque_is_applied_and_rejected_by_the_speed_integrator")),
-    Mutation("g: angle integrates half the speed", "model.py", "th + co.dt * w,",
+    Mutation("g: angle integrates half the speed", DYN, "th + co.dt * w,",
              "th + 0.5 * co.dt * w,", (*MODEL, *PLANT)),
-    Mutation("coefficient a: Rs dt / Ls scaled by 1.01", "params.py", "a=1.0 - m.Rs * m.dt / m.Ls,",
+    Mutation("coefficient a: Rs dt / Ls scaled by 1.01", "model/params.py", "a=1.0 - m.Rs * m.dt / m.Ls,",
              "a=1.0 - 1.01 * m.Rs * m.dt / m.Ls,", ("tests/test_params.py", *MODEL)),
-    Mutation("coefficient e: p instead of p^2", "params.py", "e=m.dt * m.kp * m.p**2 * m.Psi_pm / m.J,",
+    Mutation("coefficient e: p instead of p^2", "model/params.py", "e=m.dt * m.kp * m.p**2 * m.Psi_pm / m.J,",
              "e=m.dt * m.kp * m.p * m.Psi_pm / m.J,", ("tests/test_params.py", *MODEL)),
     # --- Jacobians
-    Mutation("A[0,3]: cos -> sin", "model.py", "A[0, 3] = co.b * x[2] * c", "A[0, 3] = co.b * x[2] * s", MODEL),
-    Mutation("A[1,3]: sign", "model.py", "A[1, 3] = co.b * x[2] * s", "A[1, 3] = -co.b * x[2] * s", MODEL),
-    Mutation("A[2,3]: - i_alpha cos", "model.py", "A[2, 3] = -co.e * (x[1] * s + x[0] * c)",
+    Mutation("A[0,3]: cos -> sin", DYN, "A[0, 3] = co.b * x[2] * c", "A[0, 3] = co.b * x[2] * s", MODEL),
+    Mutation("A[1,3]: sign", DYN, "A[1, 3] = co.b * x[2] * s", "A[1, 3] = -co.b * x[2] * s", MODEL),
+    Mutation("A[2,3]: - i_alpha cos", DYN, "A[2, 3] = -co.e * (x[1] * s + x[0] * c)",
              "A[2, 3] = -co.e * (x[1] * s - x[0] * c)", MODEL),
-    Mutation("A[3,2]: dt dropped", "model.py", "A[3, 2] = co.dt", "A[3, 2] = 0.0", MODEL),
+    Mutation("A[3,2]: dt dropped", DYN, "A[3, 2] = co.dt", "A[3, 2] = 0.0", MODEL),
     Mutation("EKF's inline A13: sign", "estimators/ekf.py", "        co.b * w * s,\n",
              "        -co.b * w * s,\n", EKF),
     Mutation("EKF's inline A23: sign", "estimators/ekf.py", "-co.e * (i_b * s + i_a * c),",
              "co.e * (i_b * s + i_a * c),", EKF),
     Mutation("EKF's inline A (row 4): dt dropped", "estimators/ekf.py", "        co.dt * v2 + v3,\n",
              "        v3,\n", EKF),
-    Mutation("reduced A[0,1]: sign of i_alpha cos", "model.py",
+    Mutation("reduced A[0,1]: sign of i_alpha cos", DYN,
              "A[0, 1] = -co.e * (i_beta * math.sin(theta) + i_alpha * math.cos(theta))",
              "A[0, 1] = -co.e * (i_beta * math.sin(theta) - i_alpha * math.cos(theta))", MODEL),
-    Mutation("reduced C[1,1]: sign", "model.py", "C[1, 1] = co.b * omega * s", "C[1, 1] = -co.b * omega * s", MODEL),
+    Mutation("reduced C[1,1]: sign", DYN, "C[1, 1] = co.b * omega * s", "C[1, 1] = -co.b * omega * s", MODEL),
     Mutation("reduced EKF's inline A01: sign of i_alpha cos", "estimators/reduced_ekf.py",
              "A01 = -co.e * (i_b * s + i_a * c)", "A01 = -co.e * (i_b * s - i_a * c)", REDUCED),
     # --- the PI law (docs/model.md, 'The PI cascade')
@@ -110,22 +113,22 @@ M = [
              "i_q_ref = p.Pi * eps + p.Ii * (S0 - eps)", PI),
     Mutation("PI: i_q with + sin", "controllers/pi.py", "i_q = -s * i_alpha + c * i_beta",
              "i_q = s * i_alpha + c * i_beta", PI),
-    Mutation("PI: inverse Park, sign of u_d in u_beta", "inverter.py", "s * u_d + c * u_q)",
+    Mutation("PI: inverse Park, sign of u_d in u_beta", "truth/inverter.py", "s * u_d + c * u_q)",
              "-s * u_d + c * u_q)", PI),
     Mutation("PI: the q current loop's proportional gain 5% low", "controllers/pi.py", "u_q = p.Pu * eps_q + p.Iu * S2",
              "u_q = 0.95 * p.Pu * eps_q + p.Iu * S2", PI),
     # --- noise factors
-    Mutation("plant: Q(3,3) scaled by 1.1", "plants.py",
+    Mutation("plant: Q(3,3) scaled by 1.1", "truth/plants.py",
              "PlantParams(coeffs(config), psd_factor(config.noise.Q_array))",
              "PlantParams(coeffs(config), psd_factor(config.noise.Q_array @ np.diag([1.0, 1.0, 1.0, 1.1])))", PLANT),
-    Mutation("plant: R scaled by 1.1", "sensor.py", "psd_factor(config.noise.R_array)",
+    Mutation("plant: R scaled by 1.1", "truth/sensor.py", "psd_factor(config.noise.R_array)",
              "psd_factor(1.1 * config.noise.R_array)", PLANT),
-    Mutation("plant: no process noise on the angle", "plants.py",
+    Mutation("plant: no process noise on the angle", "truth/plants.py",
              "    for i in range(4):\n        x_next[i] += F[i, 0]",
              "    for i in range(3):\n        x_next[i] += F[i, 0]", PLANT),
-    Mutation("sensor: both axes draw the same normal", "sensor.py", "i_beta + F[1, 0] * z0 + F[1, 1] * z1",
+    Mutation("sensor: both axes draw the same normal", "truth/sensor.py", "i_beta + F[1, 0] * z0 + F[1, 1] * z1",
              "i_beta + F[1, 0] * z0 + F[1, 1] * z0", PLANT),
-    Mutation("prior: the angle reuses the speed's normal", "engine.py", "F0[i, 2] * z[2] + F0[i, 3] * z[3]",
+    Mutation("prior: the angle reuses the speed's normal", "loop/engine.py", "F0[i, 2] * z[2] + F0[i, 3] * z[3]",
              "F0[i, 2] * z[2] + F0[i, 3] * z[2]", PRIOR),
     Mutation("EKF: Q scaled by 1.5", "estimators/ekf.py",
              "EKFParams(coeffs(config), config.noise.Q_array, config.noise.R_array)",
@@ -134,9 +137,9 @@ M = [
              "EKFParams(coeffs(config), config.noise.Q_array, config.noise.R_array)",
              "EKFParams(coeffs(config), config.noise.Q_array, 0.5 * config.noise.R_array)", EKF),
     # --- one process, several closed loops: each cell must run its own loop
-    Mutation("jit: closures keep numba's symbol (the first cached loop serves the second)", "jit.py",
+    Mutation("jit: closures keep numba's symbol (the first cached loop serves the second)", "numerics/jit.py",
              "            _qualify(f, ident)\n", "            pass\n", OWN_LOOP),
-    Mutation("engine: loops keyed without the controller (one loop for pi and oracle)", "engine.py",
+    Mutation("engine: loops keyed without the controller (one loop for pi and oracle)", "loop/engine.py",
              "c.init, c.step, ideal)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, "
              "c.block_init, c.block_step)",
              "c.init, ideal)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, c.block_init)",

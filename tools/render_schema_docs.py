@@ -1,14 +1,14 @@
-"""Render docs/metrics.md's tables from the column schema (pmsm.columns); tests/test_columns.py checks them.
+"""Render docs/metrics.md's tables from the column schema (pmsm.loop.columns); tests/test_columns.py checks them.
 
-    python tools/render_schema_docs.py
+python tools/render_schema_docs.py
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from pmsm.columns import figures_table, run_columns_table
-from pmsm.report import replace_block
+from pmsm.loop.columns import figures_table, run_columns_table
+from pmsm.report.tables import replace_block
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "metrics.md"
 

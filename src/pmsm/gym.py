@@ -11,8 +11,8 @@ Step. At sample ``t`` the agent sees the observation of ``x(t|t)`` and the reque
 ``a`` (2,) is the d-q voltage in the estimated frame (the angle of the belief's mean; with ``observe="true"``
 the true angle) in units of ``action_scale`` (default the drive's voltage limit ``u_max``), clipped to
 ``[-1, 1]``. The voltage is the inverse Park transform of ``a * action_scale`` within the limit, exactly the
-PI cascade's last stage (:func:`pmsm.inverter.limit_dq`), then the engine's limit as for every controller;
-from there the loop is the engine's own compiled pieces (:class:`pmsm.engine.LoopParts`): the inverter's delay
+PI cascade's last stage (:func:`pmsm.truth.inverter.limit_dq`), then the engine's limit as for every controller;
+from there the loop is the engine's own compiled pieces (:class:`pmsm.loop.engine.LoopParts`): the inverter's delay
 and dead time, the truth's plant and sensor, the estimator's update. The reward is the study's loss per step,
 ``-((omega_{t+1} - omega_bar_{t+1})^2 + q |u_t|^2)``, so an episode's return is ``-(J_omega + q J_u)``.
 An episode is truncated at the horizon and terminated when the truth, the belief or the voltage becomes
@@ -25,18 +25,18 @@ entries the controllers use, ``P[omega, omega]``, ``P[theta, theta]``, ``P[omega
 ``observe="true"``: the true state in the same form, without covariance (the oracle's view). Values are
 clipped to the space's finite bounds, a non-finite one (a diverged run) reads 0.
 
-Seeds are the study's random streams (:mod:`pmsm.rng`). ``reset(seed=s)`` starts run 0 of the study with seed
+Seeds are the study's random streams (:mod:`pmsm.numerics.rng`). ``reset(seed=s)`` starts run 0 of the study with seed
 ``s`` (``options={"run": r}``: run ``r``); each later ``reset()`` the next run (``r + run_stride``). The vector
 env with ``reset(seed=s)`` runs runs ``0 .. N-1`` of seed ``s``, and sub-environment ``i`` continues with runs
 ``i + N, i + 2N, ...``: the same runs, truths and noise as ``run_study(seed=s)`` (common random numbers), so a
 policy's runs pair with PI's run by run. ``reset(seed=[s_0, ..])`` follows gymnasium's per-environment seeds
 instead: sub-environment ``i`` runs runs ``0, 1, ..`` of seed ``s_i``, as ``N`` single environments would. With
 the same seed and run, the PI cascade's d-q voltages replayed through the environment give the trajectory
-and metrics of :func:`pmsm.simulation.simulate` bit for bit (tests/test_gym.py; exact where the action scale is
+and metrics of :func:`pmsm.loop.simulation.simulate` bit for bit (tests/test_gym.py; exact where the action scale is
 a power of two, since ``x / 100 * 100`` is not always ``x``).
 
 ``info``: ``state`` (the true ``x_{t}``, float64), ``run`` and ``seed``; at an episode's end also ``metrics``
-(the study's :data:`pmsm.engine.METRICS` row of the run: ``speed_loss``, ``lost_lock_s``, ...), ``loss``,
+(the study's :data:`pmsm.loop.engine.METRICS` row of the run: ``speed_loss``, ``lost_lock_s``, ...), ``loss``,
 ``wrong_direction``, ``lost_lock`` and ``diverged``.
 """
 
@@ -54,14 +54,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from numba.typed import List
 
-from pmsm.engine import ACC, ACC_ZERO, LOCK_MIN_S, LOCK_START_S, METRICS, diverging, loop_parts
-from pmsm.inverter import compensate, limit_dq, saturate
-from pmsm.jit import inline_kernel, kernel
-from pmsm.observation import OBSERVE, observation_bounds, observation_names, write_observation
-from pmsm.params import DriveConfig
-from pmsm.rng import ESTIMATOR, PLANT, new_stream, stream_key
-from pmsm.scenarios import Scenario
-from pmsm.simulation import Loop, check_index, loop_steps, prepare_loop
+from pmsm.controllers.observation import OBSERVE, observation_bounds, observation_names, write_observation
+from pmsm.loop.engine import ACC, ACC_ZERO, LOCK_MIN_S, LOCK_START_S, METRICS, diverging, loop_parts
+from pmsm.loop.simulation import Loop, check_index, loop_steps, prepare_loop
+from pmsm.model.params import DriveConfig
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.rng import ESTIMATOR, PLANT, new_stream, stream_key
+from pmsm.truth.inverter import compensate, limit_dq, saturate
+from pmsm.truth.scenarios import Scenario
 
 __all__ = ["ENV_IDS", "OBSERVE", "PMSMEnv", "PMSMVectorEnv", "observation_names"]
 
@@ -126,7 +126,7 @@ def _emit(OBS, F, i, ob, x, xh, Ph, ref, t, belief, n_preview, lo, hi) -> None:
 
 @inline_kernel
 def _load_acc(F, i):
-    """Run ``i``'s metric accumulators (:data:`pmsm.engine.ACC`) as the engine's tuple."""
+    """Run ``i``'s metric accumulators (:data:`pmsm.loop.engine.ACC`) as the engine's tuple."""
     a = _ACC
     return (F[i, a], F[i, a + 1], F[i, a + 2], F[i, a + 3], F[i, a + 4], F[i, a + 5], F[i, a + 6], F[i, a + 7],
             F[i, a + 8], F[i, a + 9], F[i, a + 10])  # fmt: skip
@@ -448,7 +448,7 @@ class PMSMEnv(gymnasium.Env):
     Parameters
     ----------
     scenario
-        A library scenario's name or a scenario file (``.toml``), or a :class:`pmsm.scenarios.Scenario`.
+        A library scenario's name or a scenario file (``.toml``), or a :class:`pmsm.truth.scenarios.Scenario`.
     estimator
         The estimator whose belief the agent sees (``pmsm estimators``).
     plant

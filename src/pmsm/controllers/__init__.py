@@ -1,17 +1,17 @@
-"""Controllers: each module provides :class:`pmsm.plugins.Controller` records; ``CONTROLLERS`` maps CLI names.
+"""Controllers: each module provides :class:`pmsm.plugins.contracts.Controller` records; ``CONTROLLERS`` maps CLI names.
 
 Register a new controller here: its name, one-line description and ``"module:attribute"`` (or a function
-that builds it). Nothing is imported until a controller is looked up (:mod:`pmsm.registry`).
+that builds it). Nothing is imported until a controller is looked up (:mod:`pmsm.plugins.registry`).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from pmsm.registry import Registry
+from pmsm.plugins.registry import Registry
 
-if TYPE_CHECKING:  # pmsm.plugins imports numba, which listing names must not
-    from pmsm.plugins import Controller
+if TYPE_CHECKING:  # pmsm.plugins.contracts imports numba, which listing names must not
+    from pmsm.plugins.contracts import Controller
 
 
 def _dual_on_hyperstate(keep_p34: bool):
@@ -36,8 +36,7 @@ CONTROLLERS: Registry[Controller] = Registry(
             "pmsm.controllers.pi:ORACLE",
         ),
         "lqg": (
-            "certainty-equivalent receding-horizon LQG on the linearisation at the estimate, "
-            "v=0.0001 h=10",
+            "certainty-equivalent receding-horizon LQG on the linearisation at the estimate, v=0.0001 h=10",
             "pmsm.controllers.lqg:LQG",
         ),
         "cautious": (

@@ -72,10 +72,10 @@ from pmsm.controllers.lqg import (
     preview_work,
 )
 from pmsm.controllers.riccati_unrolled import riccati_cautious
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import view2, view3
-from pmsm.params import DriveConfig
-from pmsm.plugins import Controller
+from pmsm.model.params import DriveConfig
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import view2, view3
+from pmsm.plugins.contracts import Controller
 
 __all__ = ["CAUTIOUS", "DEFAULT_H", "DEFAULT_V", "CautiousParams", "angle_nodes"]
 

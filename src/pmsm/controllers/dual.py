@@ -60,10 +60,10 @@ from pmsm.controllers.lqg import (
     lq_params,
 )
 from pmsm.estimators.ekf import jacobian_sc
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import inv2, view2
-from pmsm.params import Coeffs, DriveConfig
-from pmsm.plugins import Controller
+from pmsm.model.params import Coeffs, DriveConfig
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import inv2, view2
+from pmsm.plugins.contracts import Controller
 
 __all__ = ["DEFAULT_LAM", "DUAL", "DualParams", "dual_correction"]
 
@@ -101,7 +101,7 @@ def speed_variance_terms(co: Coeffs, Q, R, xh, Ph, s: float, c: float) -> tuple[
     ``P_{t+1|t} = A_t Ph A_t' + Q`` (``A_t`` the Jacobian at ``xh``; ``s, c`` the sine and cosine of its angle),
     then the update with ``C = [I 0]`` and ``R``. Only what the four entries need is computed (12 of ``A Ph``'s 16
     entries, 9 of the 10 of ``P_{t+1|t}``), with ``A_t``'s structural zeros left out; every sum keeps the order
-    of :func:`pmsm.linalg.sandwich_add4` over the dense Jacobian, which this replaces: a dropped term is
+    of :func:`pmsm.numerics.linalg.sandwich_add4` over the dense Jacobian, which this replaces: a dropped term is
     ``0 x = +-0`` for finite ``x``, and adding it changes no sum that starts from ``+0`` or a ``Q`` entry (Q's
     zeros are ``+0``), so the result is the dense product's bit for bit.
     """

@@ -11,9 +11,9 @@ predicts ``P`` (the dual one) is where dropping it can matter.
 
 from __future__ import annotations
 
-from pmsm.jit import kernel
-from pmsm.linalg import view2
-from pmsm.plugins import Controller
+from pmsm.numerics.jit import kernel
+from pmsm.numerics.linalg import view2
+from pmsm.plugins.contracts import Controller
 
 __all__ = ["hyperstate"]
 

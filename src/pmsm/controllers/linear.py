@@ -1,10 +1,11 @@
 """A linear policy on the learning environment's observation, as a controller: what an agent learned through
 :mod:`pmsm.gym` runs in the engine beside PI, in any study.
 
-At sample ``t`` the controller forms the environment's observation (:mod:`pmsm.observation`, float32 values) and
+At sample ``t`` the controller forms the environment's observation (:mod:`pmsm.controllers.observation`, float32
+values) and
 acts as the agent did: ``a = clip(b + W f, -1, 1)`` (2,), the d-q voltage ``a * action_scale`` in the estimated
 frame (the true one for ``observe = "true"``), through the inverse Park transform and the limit
-(:func:`pmsm.inverter.limit_dq`). The same arithmetic as the environment's step, so a policy's runs in a study are
+(:func:`pmsm.truth.inverter.limit_dq`). The same arithmetic as the environment's step, so a policy's runs in a study are
 its episodes in the environment, bit for bit, seed for seed (tests/test_gym.py).
 
 The weights come from a JSON file named by the controller option ``weights`` (``controller_options={"weights":
@@ -24,11 +25,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from pmsm.inverter import limit_dq
-from pmsm.jit import kernel
-from pmsm.observation import OBSERVE, observation_bounds, observation_names, write_observation
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Controller
+from pmsm.controllers.observation import OBSERVE, observation_bounds, observation_names, write_observation
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.numerics.jit import kernel
+from pmsm.plugins.contracts import Controller
+from pmsm.truth.inverter import limit_dq
 
 __all__ = ["DEFAULT_WEIGHTS", "LINEAR", "LinearParams", "linear_action", "load_policy", "make_params", "save_policy"]
 

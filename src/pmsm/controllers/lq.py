@@ -19,15 +19,16 @@ Outputs of the kernel (:func:`riccati_kernel`): the first-step gain ``L_0``, the
 The kernel is compiled per ``(n, m)`` with the sizes as compile-time constants, so the small loops unroll.
 
 Unrolled kernels (speed). The controllers solve one recursion of fixed sparsity per sample, thousands of times
-per run. :func:`unrolled_source` writes the recursion for given zero patterns of ``A`` and ``B`` as straight-line
+per run. The generator tools/riccati_codegen.py writes the recursion for given zero patterns of ``A`` and ``B`` as
+straight-line
 code over local variables: the structurally zero terms are gone, and the matrices live in registers instead of
 scratch arrays (whose possible aliasing made every ``+=`` a store and a load). Each entry is accumulated in the
 same order as here, so for finite inputs the result is bit for bit this kernel's (tested): a term this kernel
 skips because a factor is zero at run time adds ``x * 0 = +-0`` there, which leaves a sum unchanged (a sum
 that starts from ``+0`` is never ``-0``). Only where an entry is non-finite (a diverged run) may the two differ.
 The generated kernels are checked in (:mod:`pmsm.controllers.riccati_unrolled`, so numba caches them like any
-kernel) and a test regenerates them: ``python -m pmsm.controllers.lq`` rewrites the module. They take the
-controller's work array and offsets instead of array views (:func:`unrolled_source`).
+kernel) and a test regenerates them: ``python tools/riccati_codegen.py`` rewrites the module (a generator is a
+tool, not part of the package). They take the controller's work array and offsets instead of array views.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from functools import cache
 
 import numpy as np
 
-from pmsm.jit import kernel
+from pmsm.numerics.jit import kernel
 
 __all__ = [
     "ANY",
@@ -48,8 +49,6 @@ __all__ = [
     "pattern",
     "riccati_kernel",
     "riccati_work_size",
-    "unrolled_module_source",
-    "unrolled_source",
 ]
 
 
@@ -271,158 +270,3 @@ def pattern(*rows: str) -> Pattern:
     if any(c not in code for row in rows for c in row):
         raise ValueError(f"pattern: rows are strings of 0, 1 and u; got {rows!r}")
     return tuple(tuple(code[c] for c in row) for row in rows)
-
-
-def unrolled_source(name: str, a_nz: Pattern, b_nz: Pattern, col: int) -> str:
-    """Source of :func:`riccati_kernel` unrolled for the zero patterns ``a_nz`` (n, n) and ``b_nz`` (n, m), m <= 2.
-
-    ``a_nz[i][j]`` is :data:`ZERO` where ``A[i, j]`` is exactly zero for every model the kernel will see (in
-    every stage, the affine column ``col`` of a varying preview included) and :data:`UNIT` where it is exactly
-    one; ``b_nz`` likewise for ``B`` (zeros only). A unit's products are its other factor: ``x * 1.0`` is ``x``
-    for every ``x``, so dropping them changes no bit.
-
-    Signature ``(ws, a0, B, Xi, Upsilon, h, l, k, s1, s0, g, aff)``. The matrices a controller builds per step
-    live in its flat work array ``ws``, row-major at the offsets given: ``A`` at ``a0``; the outputs ``L_0``
-    at ``l``, ``K`` at ``k``, ``S_1`` at ``s1``, ``S_0`` at ``s0``, ``G_0`` at ``g``; the ``(h, n)`` affine
-    columns of a varying preview at ``aff`` (``aff < 0``: the time-invariant ``A`` at every stage). Offsets
-    instead of views: a matrix view of a flat array is a ``reshape``, which numba does through a C helper (about
-    20 ns, as much as a third of a stage of the recursion). ``B``, ``Xi`` and ``Upsilon`` are 2-D arrays, as for
-    :func:`riccati_kernel`.
-    """
-    n, m = len(a_nz), len(b_nz[0])
-    if m not in (1, 2) or len(b_nz) != n or any(len(r) != n for r in a_nz) or not 0 <= col < n:
-        raise ValueError(f"unrolled_source: need n x n and n x m patterns with m <= 2, col < n; got {n}, {m}, {col}")
-    if any(v == UNIT for row in b_nz for v in row):
-        raise ValueError("unrolled_source: units are supported in A's pattern only")
-    F_nz = [[a_nz[i][j] or any(b_nz[i]) for j in range(n)] for i in range(n)]  # F = A + B L
-    F_one = [[a_nz[i][j] == UNIT and not any(b_nz[i]) for j in range(n)] for i in range(n)]  # rows B leaves alone
-    lines: list[str] = []
-
-    def out(text: str, depth: int = 2) -> None:
-        lines.append("    " * depth + text)
-
-    def acc(target: str, start: str, terms: list[tuple[str, str]]) -> None:
-        """``target = start + x_1 f_1 + x_2 f_2 + ...`` as a chain of single additions, in order."""
-        out(f"{target} = {start}")
-        for x, f in terms:
-            out(f"{target} = {target} + {x}" + ("" if f == "1" else f" * {f}"))
-
-    def a(i: int, j: int) -> str:
-        return "1" if a_nz[i][j] == UNIT else f"a{i}_{j}"
-
-    def f(i: int, j: int) -> str:
-        return "1" if F_one[i][j] else f"f{i}_{j}"
-
-    out(f"def {name}(ws, a0, B, Xi, Upsilon, h, l, k, s1, s0, g, aff):", 0)
-    for i in range(n):
-        for j in range(n):
-            if a_nz[i][j] == ANY and j != col:
-                out(f"a{i}_{j} = ws[a0 + {i * n + j}]", 1)
-    for i in range(n):
-        for j in range(m):
-            if b_nz[i][j]:
-                out(f"b{i}_{j} = B[{i}, {j}]", 1)
-    for i in range(m):
-        for j in range(m):
-            out(f"u{i}_{j} = Upsilon[{i}, {j}]", 1)
-    for i in range(n):
-        for j in range(n):
-            out(f"s{i}_{j} = Xi[{i}, {j}]", 1)
-    out("for stage in range(h):", 1)
-    rows = [i for i in range(n) if a_nz[i][col] == ANY]
-    if rows:
-        out("if aff >= 0:  # stage h - 1 - stage has its own affine column")
-        out(f"o = aff + (h - 1 - stage) * {n}", 3)
-        for i in rows:
-            out(f"a{i}_{col} = ws[o + {i}]", 3)
-        out("else:")
-        for i in rows:
-            out(f"a{i}_{col} = ws[a0 + {i * n + col}]", 3)
-    out("# S_next = S")
-    for i in range(n):
-        for j in range(n):
-            out(f"p{i}_{j} = s{i}_{j}")
-    out("# SB = S_next B, G = B' SB + Upsilon, M = SB' A")
-    for i in range(n):
-        for j in range(m):
-            acc(f"sb{i}_{j}", "0.0", [(f"p{i}_{k}", f"b{k}_{j}") for k in range(n) if b_nz[k][j]])
-    for i in range(m):
-        for j in range(m):
-            acc(f"g{i}_{j}", f"u{i}_{j}", [(f"b{k}_{i}", f"sb{k}_{j}") for k in range(n) if b_nz[k][i]])
-    for i in range(m):
-        for j in range(n):
-            acc(f"m{i}_{j}", "0.0", [(f"sb{k}_{i}", a(k, j)) for k in range(n) if a_nz[k][j]])
-    out("# G^-1 (as _spd_inverse)")
-    if m == 1:
-        out("q0_0 = 1.0 / g0_0")
-    else:
-        out("r = 1.0 / (g0_0 * g1_1 - g0_1 * g1_0)")
-        out("q0_0 = g1_1 * r")
-        out("q1_1 = g0_0 * r")
-        out("q0_1 = -g0_1 * r")
-        out("q1_0 = -g1_0 * r")
-    out("# L = -G^-1 M, UL = Upsilon L, F = A + B L")
-    for i in range(m):
-        for j in range(n):
-            acc("t", "0.0", [(f"q{i}_{k}", f"m{k}_{j}") for k in range(m)])
-            out(f"l{i}_{j} = -t")
-    for i in range(m):
-        for j in range(n):
-            acc(f"ul{i}_{j}", "0.0", [(f"u{i}_{k}", f"l{k}_{j}") for k in range(m)])
-    for i in range(n):
-        for j in range(n):
-            if F_nz[i][j] and not F_one[i][j]:
-                start = {ZERO: "0.0", ANY: f"a{i}_{j}", UNIT: "1.0"}[a_nz[i][j]]
-                acc(f"f{i}_{j}", start, [(f"b{i}_{k}", f"l{k}_{j}") for k in range(m) if b_nz[i][k]])
-    out("# S = F' S_next F + L' Upsilon L + Xi, via SF = S_next F")
-    for i in range(n):
-        for j in range(n):
-            acc(f"sf{i}_{j}", "0.0", [(f"p{i}_{k}", f(k, j)) for k in range(n) if F_nz[k][j]])
-    for i in range(n):
-        for j in range(i, n):
-            terms = [(f"l{k}_{i}", f"ul{k}_{j}") for k in range(m)]
-            terms += [
-                (f"sf{k}_{j}", "1") if F_one[k][i] else (f"f{k}_{i}", f"sf{k}_{j}") for k in range(n) if F_nz[k][i]
-            ]
-            acc(f"s{i}_{j}", f"Xi[{i}, {j}]", terms)
-            if j > i:
-                out(f"s{j}_{i} = s{i}_{j}")
-    out("# outputs: L_0, K = -G_0^-1 SB', S_1, S_0, G_0", 1)
-    for i in range(m):
-        for j in range(n):
-            out(f"ws[l + {i * n + j}] = l{i}_{j}", 1)
-            out("t = 0.0", 1)
-            for k in range(m):
-                out(f"t = t + q{i}_{k} * sb{j}_{k}", 1)
-            out(f"ws[k + {i * n + j}] = -t", 1)
-    for i in range(n):
-        for j in range(n):
-            out(f"ws[s1 + {i * n + j}] = p{i}_{j}", 1)
-            out(f"ws[s0 + {i * n + j}] = s{i}_{j}", 1)
-    for i in range(m):
-        for j in range(m):
-            out(f"ws[g + {i * m + j}] = g{i}_{j}", 1)
-    return "\n".join(lines) + "\n"
-
-
-def unrolled_module_source() -> str:
-    """The text of :mod:`pmsm.controllers.riccati_unrolled`: one kernel per controller's LQ structure."""
-    from pmsm.controllers import cautious, lqg  # the patterns live with the models that fix them
-
-    header = (
-        '"""The Riccati recursion unrolled for each LQ controller\'s zero pattern.\n\n'
-        "See :func:`pmsm.controllers.lq.unrolled_source`.\n"
-        "Generated by ``python -m pmsm.controllers.lq`` from the ``PATTERN`` of lqg.py and cautious.py: do not edit.\n"
-        '"""\n\n'
-        "from pmsm.jit import kernel\n"
-    )
-    parts = [header]
-    for name, (a_nz, b_nz, col) in (("riccati_lqg", lqg.PATTERN), ("riccati_cautious", cautious.PATTERN)):
-        parts.append("\n\n@kernel\n" + unrolled_source(name, a_nz, b_nz, col))
-    return "".join(parts)
-
-
-if __name__ == "__main__":
-    from pathlib import Path
-
-    Path(__file__).with_name("riccati_unrolled.py").write_text(unrolled_module_source())

@@ -56,11 +56,11 @@ import numpy as np
 
 from pmsm.controllers.lq import pattern
 from pmsm.controllers.riccati_unrolled import riccati_lqg
-from pmsm.inverter import saturate
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import view2
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Controller
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import view2
+from pmsm.plugins.contracts import Controller
+from pmsm.truth.inverter import saturate
 
 __all__ = [
     "H_MAX",
@@ -332,8 +332,7 @@ def lqg_step(p: LQParams, ws, xh, Ph, x, ref, t, u) -> None:
 
 LQG = Controller(
     "lqg",
-    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate, "
-    f"v={DEFAULT_V:g} h={DEFAULT_H}",
+    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate, v={DEFAULT_V:g} h={DEFAULT_H}",
     lqg_init,
     lqg_step,
     make_params,

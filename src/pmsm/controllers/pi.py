@@ -19,10 +19,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.inverter import limit_dq
-from pmsm.jit import inline_kernel, kernel
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Controller
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.plugins.contracts import Controller
+from pmsm.truth.inverter import limit_dq
 
 __all__ = ["ORACLE", "PI", "PIParams"]
 

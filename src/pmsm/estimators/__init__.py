@@ -1,17 +1,17 @@
-"""Estimators: each module provides :class:`pmsm.plugins.Estimator` records; ``ESTIMATORS`` maps CLI names.
+"""Estimators: each module provides :class:`pmsm.plugins.contracts.Estimator` records; ``ESTIMATORS`` maps CLI names.
 
 Register a new estimator here: its name, one-line description and ``"module:attribute"``. Nothing is
-imported until an estimator is looked up (:mod:`pmsm.registry`).
+imported until an estimator is looked up (:mod:`pmsm.plugins.registry`).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from pmsm.registry import Registry
+from pmsm.plugins.registry import Registry
 
-if TYPE_CHECKING:  # pmsm.plugins imports numba, which listing names must not
-    from pmsm.plugins import Estimator
+if TYPE_CHECKING:  # pmsm.plugins.contracts imports numba, which listing names must not
+    from pmsm.plugins.contracts import Estimator
 
 ESTIMATORS: Registry[Estimator] = Registry(
     "estimator",

@@ -18,12 +18,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import inv2, symmetrize
-from pmsm.model import g_into, g_sc
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.dynamics import g_into, g_sc
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import inv2, symmetrize
+from pmsm.plugins.contracts import Estimator
 
 __all__ = [
     "EKF",
@@ -75,7 +75,7 @@ def jacobian_sc(
     co: Coeffs, i_a: float, i_b: float, w: float, s: float, c: float
 ) -> tuple[float, float, float, float, float, float, float]:
     """The state-dependent entries of ``A = dg/dx`` (docs/model.md, 'The Euler model (3)';
-    :func:`pmsm.model.jacobian_A_into`) on
+    :func:`pmsm.model.dynamics.jacobian_A_into`) on
     scalars, ``s, c`` the sine and cosine of the angle: ``(A02, A03, A12, A13, A20, A21, A23)``; the others
     are ``a``, ``d``, ``dt``, 1 and 0."""
     return (

@@ -18,7 +18,7 @@ The measurement update is the EKF's (:func:`pmsm.estimators.ekf.ekf_update`, ``C
 Prior: ``N([x0, 0], blkdiag(P0, P0_load))``: no load expected, ``P0_load`` saying how large one may be.
 
 Published belief: ``x[:4]`` and the top-left 4x4 of ``P5``, the marginal of the 4 states the controllers
-use; the load estimate and its variance go to :data:`pmsm.plugins.AUX` (``T_L_hat``, ``var_T_L``).
+use; the load estimate and its variance go to :data:`pmsm.plugins.contracts.AUX` (``T_L_hat``, ``var_T_L``).
 
 Why a random walk. A load is a slowly varying, unknown input; appending such an input to the state as a
 random walk is the standard device for estimating it with a Kalman filter (Simon, "Optimal State
@@ -36,7 +36,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.bounds import problem
 from pmsm.estimators.ekf import (
     apply_A,
     block_update,
@@ -48,10 +47,11 @@ from pmsm.estimators.ekf import (
     predict4_lane,
     sincos_rows,
 )
-from pmsm.jit import inline_kernel, kernel
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.bounds import problem
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["EKF_LOAD", "P0_LOAD", "Q_LOAD", "EKFLoadParams", "ekf_load_predict", "load_prior", "make_params"]
 
@@ -75,7 +75,7 @@ def check_load_options(q_load: float, P0_load: float) -> tuple[float, float]:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise ValueError(f"{name} must be a finite number, got {v!r}")
     for name, v in (("q_load", q_load), ("P0_load", P0_load)):
-        msg = problem(f"estimator.{name}", v)  # the physical range (pmsm.bounds): 1e300 would diverge every run
+        msg = problem(f"estimator.{name}", v)  # the physical range (pmsm.model.bounds): 1e300 would diverge every run
         if msg is not None:
             raise ValueError(f"{name}: {msg}")
     return float(q_load), float(P0_load)

@@ -58,10 +58,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.jit import inline_kernel, kernel
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["FLUX_OBSERVER", "FluxObserverParams", "flux_init", "flux_step", "make_params", "pll_update"]
 

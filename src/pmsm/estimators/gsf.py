@@ -67,10 +67,10 @@ import numpy as np
 from pmsm.estimators import ekf_load
 from pmsm.estimators.ekf import ekf_predict, ekf_scratch, ekf_update
 from pmsm.estimators.ekf import make_params as ekf_make_params
-from pmsm.jit import inline_kernel, kernel
-from pmsm.params import DriveConfig
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.params import DriveConfig
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.plugins.contracts import Estimator
 
 __all__ = [
     "GSF",

@@ -23,7 +23,7 @@ step (``mu`` the mode probabilities, ``Pi[i, j] = P(mode j at t+1 | mode i at t)
 3. ``mu_j = c_j N(r_j; 0, S_j) / sum``.
 
 Published belief: the moment-matched mixture of the two posteriors, its 4-state marginal to the controllers
-and its load mean and variance to :data:`pmsm.plugins.AUX`. The NIS returned is the modes' NIS weighted by
+and its load mean and variance to :data:`pmsm.plugins.contracts.AUX`. The NIS returned is the modes' NIS weighted by
 the predicted mode probabilities ``c`` (for diagnostics).
 Without a load the slow mode holds nearly all the probability and the filter is the nearly-constant-load EKF;
 a load step raises the fast mode's likelihood within a few samples, the load estimate follows at the fast
@@ -40,10 +40,10 @@ import numpy as np
 from pmsm.estimators import ekf_load
 from pmsm.estimators.ekf import ekf_scratch, ekf_update
 from pmsm.estimators.ekf_load import ekf_load_predict, load_prior, publish4
-from pmsm.jit import kernel
-from pmsm.params import DriveConfig
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.params import DriveConfig
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import kernel
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["EKF_IMM", "IMMParams", "imm_init", "imm_step", "make_params"]
 

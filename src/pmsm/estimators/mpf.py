@@ -64,7 +64,7 @@ NIS is that of the moment-matched predictive density of ``y`` (a chi-square(2) v
 filter whose predictive density is close to Gaussian).
 
 Storage is structure-of-arrays (a row per field, a column per particle), all allocated in ``init``; a step
-allocates nothing. Random numbers come from the stream ``init`` receives (``pmsm.rng.ESTIMATOR``), so a run
+allocates nothing. Random numbers come from the stream ``init`` receives (``pmsm.numerics.rng.ESTIMATOR``), so a run
 is fixed by ``(seed, run)``. Options: ``particles`` (default 256), ``ess_threshold`` (default 0.5) and
 ``theta_jitter`` (default 3e-7).
 """
@@ -76,11 +76,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.jit import inline_kernel, kernel
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Estimator
-from pmsm.rng import normals, uniform
-from pmsm.transforms import wrap_angle
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.rng import normals, uniform
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["MPF", "MPFParams", "make_params", "mpf_init", "mpf_step", "systematic_resample"]
 

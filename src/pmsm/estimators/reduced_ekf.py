@@ -29,11 +29,11 @@ from typing import NamedTuple
 import numpy as np
 
 from pmsm.estimators.ekf import sincos_rows
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import inv2
-from pmsm.params import Coeffs, DriveConfig, coeffs
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import inv2
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["REDUCED_EKF", "ReducedEKFParams"]
 

@@ -17,12 +17,12 @@ assumes the symmetry that rounding breaks loses definiteness within milliseconds
 Both updates are *array algorithms* (M. Morf and T. Kailath, "Square-root algorithms for least-squares
 estimation", IEEE TAC 20(4), 1975; T. Kailath, A. H. Sayed and B. Hassibi, "Linear Estimation", Prentice
 Hall, 2000): a pre-array is reduced to lower-triangular form by an orthogonal transformation (compiled
-Householder reflections, :func:`pmsm.linalg.tria_lower`), and the factors are read off the post-array.
+Householder reflections, :func:`pmsm.numerics.linalg.tria_lower`), and the factors are read off the post-array.
 Orthogonal transformations are backward stable (M. Verhaegen and P. Van Dooren, "Numerical aspects of
 different Kalman filter implementations", IEEE TAC 31(10), 1986), and ``P`` is never formed inside a step:
 
 - time update, :func:`sr_predict`: ``[A S, N] Theta = [S- 0]`` so that ``S- S-' = A P A' + N N'``. ``N`` is a
-  PSD factor of the process noise (:func:`pmsm.params.psd_factor`, an eigen-factor: ``Q`` is only
+  PSD factor of the process noise (:func:`pmsm.model.params.psd_factor`, an eigen-factor: ``Q`` is only
   semi-definite in general, and its ``Q(4,4) = 1e-10`` is near-singular), so no Cholesky of ``Q`` is needed;
 - measurement update, :func:`sr_update` (the array form of the covariance filter, Kailath et al.)::
 
@@ -49,12 +49,12 @@ from pmsm.estimators.ekf import EKFParams, ekf_init
 from pmsm.estimators.ekf import make_params as ekf_make_params
 from pmsm.estimators.reduced_ekf import ReducedEKFParams, reduced_init
 from pmsm.estimators.reduced_ekf import make_params as reduced_make_params
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import lower_gram, psd_sqrt_into, tria_lower
-from pmsm.model import g_into, jacobian_A_into, reduced_A_into, reduced_C_into, reduced_g, reduced_h
-from pmsm.params import DriveConfig, psd_factor
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.dynamics import g_into, jacobian_A_into, reduced_A_into, reduced_C_into, reduced_g, reduced_h
+from pmsm.model.params import DriveConfig, psd_factor
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import lower_gram, psd_sqrt_into, tria_lower
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["REDUCED_SREKF", "SREKF", "ReducedSREKFParams", "SREKFParams", "sr_predict", "sr_update"]
 

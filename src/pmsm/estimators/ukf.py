@@ -4,12 +4,12 @@ Time update: the scaled unscented transform (S. J. Julier, "The scaled unscented
 American Control Conference, 2002; E. A. Wan and R. van der Merwe, "The unscented Kalman filter for
 nonlinear estimation", Proc. IEEE AS-SPCC, 2000). With ``n = 4`` and ``lambda = alpha^2 (n + kappa) - n``
 the ``2n + 1`` sigma points are ``x``, ``x +- sqrt(n + lambda) L_i`` (``L_i`` the columns of the lower
-Cholesky factor of ``P``, :func:`pmsm.linalg.psd_sqrt_into`, which drops a direction whose pivot is not
+Cholesky factor of ``P``, :func:`pmsm.numerics.linalg.psd_sqrt_into`, which drops a direction whose pivot is not
 positive: ``P`` can lose definiteness only through a negative ``Wc_0``, with ``alpha < 1``), with weights::
 
     Wm_0 = lambda / (n + lambda),   Wc_0 = Wm_0 + 1 - alpha^2 + beta,   Wm_i = Wc_i = 1 / (2 (n + lambda))
 
-Each point is propagated through model (3) (:func:`pmsm.model.g_into`). The predicted mean of the currents
+Each point is propagated through model (3) (:func:`pmsm.model.dynamics.g_into`). The predicted mean of the currents
 and speed is the weighted sum; the angle's is the *circular* mean ``atan2(sum Wm_i sin theta_i, sum Wm_i
 cos theta_i)``, so that points on both sides of the -pi/pi seam average to an angle near the seam and not
 to its opposite. The predicted covariance is ``sum Wc_i d_i d_i' + Q`` with ``d_i`` the points' deviations
@@ -53,12 +53,12 @@ import numpy as np
 
 from pmsm.estimators.ekf import EKFParams, ekf_init, ekf_update
 from pmsm.estimators.ekf import make_params as ekf_make_params
-from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import psd_sqrt_into
-from pmsm.model import g_into
-from pmsm.params import DriveConfig
-from pmsm.plugins import Estimator
-from pmsm.transforms import wrap_angle
+from pmsm.model.dynamics import g_into
+from pmsm.model.params import DriveConfig
+from pmsm.model.transforms import wrap_angle
+from pmsm.numerics.jit import inline_kernel, kernel
+from pmsm.numerics.linalg import psd_sqrt_into
+from pmsm.plugins.contracts import Estimator
 
 __all__ = ["UKF", "UKFParams", "aliased_angle_variance", "circular_mean", "sigma_weights", "unscented_kf"]
 

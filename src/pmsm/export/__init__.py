@@ -17,7 +17,7 @@ import numpy as np
 
 from pmsm import __version__
 from pmsm.export.generate import CONTROLLER_EXPORTS, ESTIMATOR_EXPORTS, REALS, generate_library, template
-from pmsm.params import DriveConfig
+from pmsm.model.params import DriveConfig
 
 __all__ = [
     "ARM_TOLERANCE",
@@ -81,9 +81,9 @@ def recorded_run(
         ``y_alpha, y_beta`` [A] and ``omega_ref`` [rad/s] per sample.
     outputs : ndarray (rows, 4)
         ``u_alpha, u_beta`` [V], ``omega_hat`` [rad/s], ``theta_hat`` [rad]: the command after the update
-        with ``y_k``, as :func:`pmsm.simulation.simulate` records it.
+        with ``y_k``, as :func:`pmsm.loop.simulation.simulate` records it.
     """
-    from pmsm.simulation import simulate
+    from pmsm.loop.simulation import simulate
 
     tr = simulate(
         scenario, estimator=estimator, controller=controller, horizon_s=rows * config.motor.dt, seed=seed, run=run,
@@ -118,7 +118,7 @@ def export_library(
     out
         The folder (created if missing; its parent must exist). Files of an earlier export are replaced.
     config
-        The nominal drive (default :class:`pmsm.params.DriveConfig`).
+        The nominal drive (default :class:`pmsm.model.params.DriveConfig`).
     real
         The default scalar type of the build, ``"float"`` or ``"double"``.
     scenario
@@ -132,7 +132,7 @@ def export_library(
     list of Path
         The files written.
     """
-    from pmsm.scenarios import get_scenario
+    from pmsm.truth.scenarios import get_scenario
 
     config = config or DriveConfig()
     scenario = scenario or default_scenario(estimator)

@@ -12,7 +12,7 @@ estimator is a list of these pieces plus a small glue file (``est_*.c``: ``est_i
 (``make_params``) that the engine's kernels get, printed with 17 significant digits so that the double build
 sees the very same numbers.
 
-The public API and the time convention (``step.c``, ``pmsm_drive.h``) are those of :mod:`pmsm.engine`: at
+The public API and the time convention (``step.c``, ``pmsm_drive.h``) are those of :mod:`pmsm.loop.engine`: at
 sample ``k`` the library is given ``y_k``, updates the belief with it (predicting with the command it returned
 at ``k - 1``; nothing at ``k = 0``), and returns the command ``u_k`` computed on ``x(k|k)``, within the voltage
 limit, which the engine applies to every controller output (the controller's own limit and the engine's
@@ -29,7 +29,7 @@ from string import Template
 import numpy as np
 
 from pmsm import __version__
-from pmsm.params import Coeffs, DriveConfig, coeffs
+from pmsm.model.params import Coeffs, DriveConfig, coeffs
 
 __all__ = ["CONTROLLER_EXPORTS", "ESTIMATOR_EXPORTS", "REALS", "c_number", "generate_library", "template"]
 

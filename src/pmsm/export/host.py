@@ -4,8 +4,9 @@ recorded run and closed around the project's plant.
 Why here and not only in the tests. The same three uses serve the test suite (tests/test_export.py), the
 measurement scripts (benchmarks/export_speed.py, tools/export_table.py) and a user who wants to see what the
 float32 build does to a study: :func:`replay` runs the library over a recorded run's measurements and request,
-:func:`plugins` wraps it as an :class:`pmsm.plugins.Estimator` and a :class:`pmsm.plugins.Controller` whose
-compiled steps call the C functions (numba calls ctypes functions directly), so :func:`pmsm.simulation.run_study`
+:func:`plugins` wraps it as an :class:`pmsm.plugins.contracts.Estimator` and a
+:class:`pmsm.plugins.contracts.Controller` whose
+compiled steps call the C functions (numba calls ctypes functions directly), so :func:`pmsm.loop.simulation.run_study`
 runs the unedited engine, plant and metrics around it.
 
 The library keeps one static state (``templates/bridge.c``): a loop that uses it runs one run after another
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from pmsm.export.generate import generate_library, template
-from pmsm.params import DriveConfig
+from pmsm.model.params import DriveConfig
 
 __all__ = ["HostLibrary", "build_host_library", "closed_loop", "compiler", "plugins", "replay"]
 
@@ -96,7 +97,7 @@ def build_host_library(
     real
         ``"float"`` or ``"double"``: the build's scalar type.
     config
-        The nominal drive (default :class:`pmsm.params.DriveConfig`).
+        The nominal drive (default :class:`pmsm.model.params.DriveConfig`).
     flags
         Compiler flags (:data:`CHECK_FLAGS` by default).
 
@@ -155,7 +156,7 @@ def replay(lib: HostLibrary, x0: np.ndarray, P0: np.ndarray, inputs: np.ndarray)
 
 
 def plugins(lib: HostLibrary) -> tuple:
-    """The library as an estimator and a controller plug-in (:mod:`pmsm.plugins`) for the engine.
+    """The library as an estimator and a controller plug-in (:mod:`pmsm.plugins.contracts`) for the engine.
 
     The estimator's ``init`` is the library's ``pmsm_init`` followed by the sample ``y_0``, its ``step`` the
     library's update with ``y_{t+1}`` (predicting with the command the library returned, which is the ``u_t``
@@ -169,7 +170,7 @@ def plugins(lib: HostLibrary) -> tuple:
     """
     import numba
 
-    from pmsm.plugins import Controller, Estimator
+    from pmsm.plugins.contracts import Controller, Estimator
 
     c_init = lib.lib.bridge_init
     c_observe = lib.lib.bridge_observe
@@ -207,7 +208,7 @@ def plugins(lib: HostLibrary) -> tuple:
 
 
 def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs: tuple | None = None) -> dict:
-    """A Monte Carlo study of the library closed around the scenario's plant (:func:`pmsm.simulation.run_study`,
+    """A Monte Carlo study of the library closed around the scenario's plant (:func:`pmsm.loop.simulation.run_study`,
     one thread: the library's state is static).
 
     Parameters
@@ -226,10 +227,10 @@ def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs
     Returns
     -------
     dict
-        ``result`` (:class:`pmsm.simulation.StudyResult`), ``indefinite_steps`` and ``indefinite_runs`` (updates
+        ``result`` (:class:`pmsm.loop.simulation.StudyResult`), ``indefinite_steps`` and ``indefinite_runs`` (updates
         and runs whose belief covariance lost definiteness).
     """
-    from pmsm.simulation import run_study
+    from pmsm.loop.simulation import run_study
 
     est, ctrl = plugs or plugins(lib)
     lib.indefinite()  # reset the counters

@@ -1,4 +1,4 @@
-/* --- core: angle wrapping, the voltage limit, the 2x2 inverse (pmsm.transforms, pmsm.inverter, pmsm.linalg) --- */
+/* --- core: angle wrapping, the voltage limit, the 2x2 inverse (pmsm.model.transforms, pmsm.truth.inverter, pmsm.numerics.linalg) --- */
 
 static pmsm_real wrap_angle(pmsm_real th)
 {
@@ -10,7 +10,7 @@ static pmsm_real wrap_angle(pmsm_real th)
     return r;
 }
 
-/* The inverter's voltage limit (pmsm.inverter.limit): the box clips each axis, the circle keeps u's direction. */
+/* The inverter's voltage limit (pmsm.truth.inverter.limit): the box clips each axis, the circle keeps u's direction. */
 static void limit_u(pmsm_real *ua, pmsm_real *ub)
 {
     const pmsm_real m = U_MAX;
@@ -27,7 +27,7 @@ static void limit_u(pmsm_real *ua, pmsm_real *ub)
 #endif
 }
 
-/* Inverse of [[a, b], [c, d]] (pmsm.linalg.inv2). */
+/* Inverse of [[a, b], [c, d]] (pmsm.numerics.linalg.inv2). */
 static void inv2(pmsm_real a, pmsm_real b, pmsm_real c, pmsm_real d, pmsm_real out[4])
 {
     pmsm_real det = a * d - b * c;

@@ -23,6 +23,6 @@
 #define PMSM_PI K(3.141592653589793)
 #define PMSM_TWO_PI K(6.283185307179586)
 
-/* the drive's coefficients (pmsm.params.coeffs) and the filters' noise models */
+/* the drive's coefficients (pmsm.model.params.coeffs) and the filters' noise models */
 $constants
 $body

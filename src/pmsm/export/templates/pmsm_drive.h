@@ -4,7 +4,7 @@
    The drive's parameters are constants in pmsm_drive.c; the scalar type is chosen at build time with
    -DPMSM_REAL_FLOAT or -DPMSM_REAL_DOUBLE (default: $real_default, as exported).
 
-   Call order, once per sampling period ($dt_us us), with the engine's time convention (pmsm.engine):
+   Call order, once per sampling period ($dt_us us), with the engine's time convention (pmsm.loop.engine):
      pmsm_init(&s, x0, P0);                       once, from the prior x(0|0) = N(x0, P0)
      for k = 0, 1, ...: pmsm_step(&s, y_k, omega_ref_k, u_k);
    pmsm_step takes the measured currents y_k = [i_alpha, i_beta] [A] of sample k and the speed request

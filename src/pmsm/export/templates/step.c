@@ -1,4 +1,4 @@
-/* --- the public functions: the engine's time convention (pmsm.engine) --- */
+/* --- the public functions: the engine's time convention (pmsm.loop.engine) --- */
 
 void pmsm_init(pmsm_state *s, const pmsm_real x0[4], const pmsm_real P0[16])
 {
@@ -24,7 +24,7 @@ pmsm_real pmsm_observe(pmsm_state *s, const pmsm_real y[2])
 void pmsm_command(pmsm_state *s, pmsm_real omega_ref, pmsm_real u[2])
 {
     ctrl_command(s, omega_ref, s->u);
-    limit_u(&s->u[0], &s->u[1]); /* the engine limits every controller output (pmsm.inverter.saturate) */
+    limit_u(&s->u[0], &s->u[1]); /* the engine limits every controller output (pmsm.truth.inverter.saturate) */
     u[0] = s->u[0];
     u[1] = s->u[1];
 }

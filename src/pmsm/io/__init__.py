@@ -1,0 +1,1 @@
+"""Files: recorded drive data in, result tables out (atomically), and checks of output paths."""

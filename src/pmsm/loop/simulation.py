@@ -1,0 +1,443 @@
+"""The user-facing layer over the engine: Monte Carlo studies, single trajectories, offline filtering.
+
+Everything here validates its inputs (``ValueError`` with one line saying what is wrong), resolves
+plug-in names, builds the numba-friendly parameters, and calls the compiled kernels of
+:mod:`pmsm.loop.engine`. Example::
+
+    from pmsm.loop.simulation import run_study
+    res = run_study("seed-ptheta-1", estimator="ekf", controller="pi", runs=200, seed=0)
+    res.summary["wrong_direction"], res.per_run["loss"][:5]
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pmsm.controllers import CONTROLLERS
+from pmsm.estimators import ESTIMATORS
+from pmsm.loop.columns import per_run_rows, summarize
+from pmsm.loop.engine import METRICS, TRAJECTORY, LoopSpec, kernels, offline_kernel, run_parallel
+from pmsm.model.params import DriveConfig, coeffs, psd_factor
+from pmsm.plugins.contracts import AUX, Controller, Estimator, Plant
+from pmsm.plugins.registry import PLANTS, Registry
+from pmsm.truth.inverter import ActuatorParams
+from pmsm.truth.scenarios import Scenario, get_scenario
+from pmsm.truth.sensor import sensor_params
+
+__all__ = [
+    "MAX_STEPS",
+    "Loop",
+    "StudyResult",
+    "Trajectory",
+    "available_memory",
+    "check_index",
+    "check_memory",
+    "check_seed",
+    "diverged_at",
+    "estimate_offline",
+    "format_bytes",
+    "horizon_steps",
+    "loop_steps",
+    "offline_memory",
+    "prepare_loop",
+    "profile_memory",
+    "run_study",
+    "simulate",
+    "study_memory",
+    "trajectory_memory",
+]
+
+#: The longest run, in samples (2^53: every sample index and ``t dt`` stay exact in float64).
+MAX_STEPS = 2**53
+
+
+def _pick(table: Registry, name: str | object):
+    return table.pick(name) if isinstance(name, str) else name
+
+
+def _options(plugin: Controller | Estimator, what: str, options: dict | None) -> dict:
+    opts = dict(options or {})
+    unknown = sorted(set(opts) - set(plugin.options))
+    if unknown:
+        raise ValueError(
+            f"{what} {plugin.name!r} has no option {unknown[0]!r}; "
+            f"its options are {', '.join(plugin.options) or 'none'}"
+        )
+    return opts
+
+
+@dataclass(frozen=True)
+class Loop:
+    """A closed loop ready to run: the resolved plug-ins, their parameters and the scenario (:func:`prepare_loop`)."""
+
+    spec: LoopSpec
+    scenario: Scenario
+    pp: tuple  # plant (truth)
+    sp: tuple  # sensor (truth)
+    ap: tuple  # inverter (truth)
+    ep: tuple  # estimator (nominal)
+    cp: tuple  # controller (nominal)
+    F0: np.ndarray
+    cw_size: int
+    T_L: float  # constant load of the drive configuration, added to the scenario's profile
+
+    @property
+    def dt(self) -> float:
+        return self.ap.co.dt
+
+    def profiles(self, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The request ``omega_bar_t`` (t = 0..N) and the plant's load ``T_L,t`` (t = 0..N-1)."""
+        ref = np.ascontiguousarray(self.scenario.reference.sample(n_steps + 1, self.dt))
+        load = self.scenario.load.sample(n_steps, self.dt)
+        if self.T_L != 0.0:
+            load = load + self.T_L
+        return ref, np.ascontiguousarray(load)
+
+    def args(self, n_steps: int, seed: int) -> tuple:
+        ref, load = self.profiles(n_steps)
+        sc = self.scenario
+        return (self.pp, self.sp, self.ap, self.ep, self.cp, sc.x0, sc.P0, self.F0, ref, load, n_steps, seed)
+
+
+def prepare_loop(
+    scenario: str | Scenario,
+    estimator: str | Estimator,
+    controller: str | Controller,
+    plant: str | Plant | None,
+    config: DriveConfig | None,
+    controller_options: dict | None,
+    estimator_options: dict | None = None,
+) -> Loop:
+    """Resolve the plug-ins and build their parameters: the plant, sensor and inverter from the scenario's
+    truth (its motor parameters over the nominal drive), the estimator and controller from the nominal."""
+    sc = get_scenario(scenario)
+    est = _pick(ESTIMATORS, estimator)
+    ctrl = _pick(CONTROLLERS, controller)
+    truth = sc.truth
+    pl = _pick(PLANTS, truth.plant if plant is None else plant)
+    config = config or DriveConfig()
+    cp = ctrl.make_params(config, **_options(ctrl, "controller", controller_options))
+    ep = est.make_params(config, **_options(est, "estimator", estimator_options))
+    try:
+        plant_config = truth.plant_config(config)
+    except ValueError as e:
+        raise ValueError(f"scenario {sc.name!r}: {e}") from None
+    plant_opts = {"n_sub": truth.n_sub} if "n_sub" in pl.options else {}
+    sensor = truth.sensor
+    return Loop(
+        spec=LoopSpec(pl, est, ctrl, sensor.ideal),
+        scenario=sc,
+        pp=pl.make_params(plant_config, **plant_opts),
+        sp=sensor_params(config, tuple(sensor.gain), tuple(sensor.offset), sensor.quantization),
+        ap=ActuatorParams(
+            coeffs(config),
+            float(truth.inverter.dead_time_voltage),
+            int(truth.delay_samples),
+            float(sc.compensation.dead_time_voltage),
+            float(sc.compensation.current_band),
+            bool(sc.compensation.precompensate),
+        ),
+        ep=ep,
+        cp=cp,
+        F0=psd_factor(sc.P0),
+        cw_size=int(ctrl.work_size(cp)),
+        T_L=float(config.T_L),
+    )
+
+
+def horizon_steps(horizon_s: float, dt: float) -> int:
+    """Samples in a horizon of ``horizon_s`` seconds (4 to :data:`MAX_STEPS`); ``ValueError`` saying why not."""
+    h = horizon_s
+    number = isinstance(h, int | float | np.integer | np.floating) and not isinstance(h, bool)
+    if not (number and math.isfinite(h) and h > 0):
+        raise ValueError(f"horizon must be a positive number of seconds, got {h}")
+    n = h / dt
+    if n >= MAX_STEPS:
+        raise ValueError(
+            f"horizon {h:g} s is {n:.3g} samples of {dt:g} s, more than a run can hold (2^53 = {MAX_STEPS:.3g}); "
+            "choose a shorter horizon"
+        )
+    n = round(n)
+    if n < 4:
+        raise ValueError(f"horizon {h} s is shorter than 4 samples of {dt} s")
+    return n
+
+
+def loop_steps(loop: Loop, horizon_s: float | None) -> int:
+    """Samples of ``horizon_s`` seconds (the scenario's horizon when None) at the loop's sample time."""
+    return horizon_steps(loop.scenario.horizon_s if horizon_s is None else horizon_s, loop.dt)
+
+
+def check_index(value: int, what: str) -> int:
+    """``value`` as an int if it is an integer in [0, 2^63) (a seed, a run index), else a one-line ``ValueError``
+    naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0 or value >= 2**63:
+        raise ValueError(f"{what} must be an integer in [0, 2^63), got {value!r}")
+    return int(value)
+
+
+def check_seed(seed: int) -> int:
+    """:func:`check_index` for a study seed."""
+    return check_index(seed, "seed")
+
+
+# --- memory ----------------------------------------------------------------------------------------------------
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``; physical memory elsewhere)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes as ``'7.28 TiB'``."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    raise AssertionError  # pragma: no cover
+
+
+def study_memory(runs: int) -> int:
+    """Peak bytes of :func:`run_study` for ``runs`` runs: the metrics array, the per-run rows and the summary's
+    sorted copies (about 28 float64 per run)."""
+    return int(runs) * 8 * (2 * len(METRICS) + 8)
+
+
+def profile_memory(n_steps: int) -> int:
+    """Bytes of a run's request and load torque sampled over ``n_steps`` steps (held once per batch)."""
+    return (2 * int(n_steps) + 1) * 8
+
+
+def trajectory_memory(n_steps: int, copies: int = 1) -> int:
+    """Bytes of a recorded trajectory of ``n_steps`` steps (``copies`` of it, e.g. 2 when a writer copies it)."""
+    return (int(n_steps) + 1) * len(TRAJECTORY) * 8 * int(copies)
+
+
+def offline_memory(n_rows: int) -> int:
+    """Bytes of :func:`estimate_offline` over ``n_rows`` samples: inputs, means, covariances, NIS."""
+    return int(n_rows) * 8 * (2 + 2 + 4 + 16 + 1)
+
+
+def check_memory(need: int, what: str, fix: str) -> None:
+    """Refuse work that would need more memory than is available: ``ValueError`` with the figures and ``fix``.
+
+    ``what`` says what needs it (``"--runs 99999999999"``), ``fix`` the option to change.
+    """
+    have = available_memory()
+    if have is not None and need > have:
+        raise ValueError(
+            f"{what} needs about {format_bytes(need)} of memory, but {format_bytes(have)} is available; {fix}"
+        )
+
+
+def diverged_at(xh: np.ndarray, Ph: np.ndarray) -> int | None:
+    """The first row whose belief (mean or covariance) is not finite, or None: where a filter diverged."""
+    bad = ~(np.isfinite(xh).all(axis=1) & np.isfinite(Ph.reshape(Ph.shape[0], -1)).all(axis=1))
+    return int(np.argmax(bad)) if bad.any() else None
+
+
+@dataclass
+class StudyResult:
+    """A Monte Carlo study: a row per run (``per_run``) and the aggregates (``summary``)."""
+
+    scenario: str
+    estimator: str
+    controller: str
+    plant: str
+    runs: int
+    horizon_s: float
+    seed: int
+    q: float
+    per_run: dict[str, np.ndarray]
+    summary: dict[str, object]
+    wall_s: float
+    steps_per_s: float
+
+    def record(self) -> dict[str, object]:
+        """The flat record ``pmsm compare --json`` prints."""
+        rec: dict[str, object] = {
+            "scenario": self.scenario, "controller": self.controller, "estimator": self.estimator,
+            "plant": self.plant, "runs": self.runs, "horizon_s": self.horizon_s, "seed": self.seed,
+        }  # fmt: skip
+        rec.update(self.summary)
+        rec["wall_s"] = self.wall_s
+        rec["steps_per_s"] = self.steps_per_s
+        return rec
+
+
+def run_study(
+    scenario: str | Scenario,
+    *,
+    estimator: str | Estimator = "ekf",
+    controller: str | Controller = "pi",
+    plant: str | Plant | None = None,
+    runs: int = 1000,
+    horizon_s: float | None = None,
+    seed: int = 0,
+    q: float = 1e-4,
+    config: DriveConfig | None = None,
+    controller_options: dict | None = None,
+    estimator_options: dict | None = None,
+    first_run: int = 0,
+    chunk_size: int = 512,
+    threads: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    sink: Callable[[dict[str, np.ndarray]], None] | None = None,
+    block_size: int | None = None,
+) -> StudyResult:
+    """Run ``runs`` closed-loop Monte Carlo runs (indices ``first_run ..``) and aggregate their metrics.
+
+    Runs are processed in chunks of ``chunk_size``; after each, ``progress(done, runs)`` is called and
+    ``sink(rows)`` gets that chunk's per-run rows, so a long study can write results as it goes.
+    Each chunk is split over ``threads`` threads (default: numba's thread count, ``NUMBA_NUM_THREADS``).
+    Each thread advances ``block_size`` runs together (:mod:`pmsm.loop.blocks`; 1: one run after another; None:
+    blocks of :data:`pmsm.loop.engine.BLOCK` where the loop's estimator or controller has a block form). Results
+    do not depend on ``chunk_size``, ``threads`` or ``block_size``.
+    """
+    if not isinstance(runs, int | np.integer) or runs < 1:
+        raise ValueError(f"runs must be a positive integer, got {runs!r}")
+    if not (isinstance(q, int | float) and math.isfinite(q) and q >= 0):
+        raise ValueError(f"q must be a finite number >= 0, got {q!r}")
+    if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if block_size is not None and (not isinstance(block_size, int | np.integer) or not 1 <= block_size <= 4096):
+        raise ValueError(f"block_size must be an integer in [1, 4096], got {block_size!r}")
+    seed = check_seed(seed)
+    if check_index(first_run, "first_run") + runs > 2**63:
+        raise ValueError(f"run indices must stay below 2^63, got first_run {first_run} + runs {runs}")
+    check_memory(study_memory(runs), f"runs={runs}", "use fewer runs per call (first_run continues a study)")
+    loop = prepare_loop(scenario, estimator, controller, plant, config, controller_options, estimator_options)
+    n_steps = loop_steps(loop, horizon_s)
+    k = kernels(loop.spec)
+    sc = loop.scenario
+    out = np.empty((runs, len(METRICS)))
+    run_ids = np.arange(first_run, first_run + runs, dtype=np.int64)
+    args = loop.args(n_steps, seed)
+    run_parallel(k, args, run_ids[:0], (loop.cw_size,), out[:0], 1, block_size)  # compile outside the timing
+    t0 = time.perf_counter()
+    for lo in range(0, runs, chunk_size):
+        hi = min(lo + chunk_size, runs)
+        run_parallel(k, args, run_ids[lo:hi], (loop.cw_size,), out[lo:hi], threads, block_size)
+        if sink is not None:
+            sink(per_run_rows(out[lo:hi], run_ids[lo:hi], q))
+        if progress is not None:
+            progress(hi, runs)
+    wall = time.perf_counter() - t0
+    per_run = per_run_rows(out, run_ids, q)
+    return StudyResult(
+        scenario=sc.name,
+        estimator=loop.spec.estimator.name,
+        controller=loop.spec.controller.name,
+        plant=loop.spec.plant.name,
+        runs=runs,
+        horizon_s=n_steps * loop.dt,
+        seed=seed,
+        q=q,
+        per_run=per_run,
+        summary=summarize(per_run, q),
+        wall_s=wall,
+        steps_per_s=float(out[:, METRICS.index("steps")].sum() / wall) if wall > 0 else math.nan,
+    )
+
+
+@dataclass
+class Trajectory:
+    """One closed-loop run: ``data[name]`` for each column of :data:`pmsm.loop.engine.TRAJECTORY`."""
+
+    data: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    columns: tuple[str, ...] = field(default=TRAJECTORY)
+
+    @property
+    def omega_bar(self) -> np.ndarray:
+        """The request ``omega_bar_t`` at every recorded sample."""
+        return self.data["omega_bar"]
+
+    def array(self) -> np.ndarray:
+        return np.column_stack([self.data[c] for c in self.columns])
+
+
+def simulate(
+    scenario: str | Scenario,
+    *,
+    estimator: str | Estimator = "ekf",
+    controller: str | Controller = "pi",
+    plant: str | Plant | None = None,
+    horizon_s: float | None = None,
+    seed: int = 0,
+    run: int = 0,
+    q: float = 1e-4,
+    config: DriveConfig | None = None,
+    controller_options: dict | None = None,
+    estimator_options: dict | None = None,
+) -> Trajectory:
+    """Run and record run ``run`` of the study with ``seed`` (the same noise as in :func:`run_study`)."""
+    seed = check_seed(seed)
+    run = check_index(run, "run")
+    loop = prepare_loop(scenario, estimator, controller, plant, config, controller_options, estimator_options)
+    n_steps = loop_steps(loop, horizon_s)
+    check_memory(trajectory_memory(n_steps), f"horizon_s={horizon_s}", "choose a shorter horizon")
+    k = kernels(loop.spec)
+    traj = np.full((n_steps + 1, len(TRAJECTORY)), np.nan)
+    out = np.empty(len(METRICS))
+    k.run_one(*loop.args(n_steps, seed), run, np.zeros(loop.cw_size), out, traj, True)
+    row = per_run_rows(out[None, :], np.array([run]), q)
+    metrics = {name: float(v[0]) for name, v in row.items() if name != "run"}
+    return Trajectory({c: traj[:, j] for j, c in enumerate(TRAJECTORY)}, metrics)
+
+
+def estimate_offline(
+    y: np.ndarray,
+    u: np.ndarray,
+    *,
+    estimator: str | Estimator = "ekf",
+    scenario: str | Scenario = "seed-ptheta-0.01",
+    config: DriveConfig | None = None,
+    estimator_options: dict | None = None,
+    seed: int = 0,
+    return_aux: bool = False,
+) -> tuple[np.ndarray, ...]:
+    """Run an estimator over recorded currents ``y`` (N, 2) and voltages ``u`` (N, 2).
+
+    Row ``k`` holds ``y_k`` and the ``u_k`` applied from ``k`` to ``k + 1``; the filter starts at the
+    scenario's prior ``x(0|0)`` and processes ``(u_{k-1}, y_k)`` for ``k >= 1``. Returns the means
+    (N, 4), covariances (N, 4, 4) and NIS (N,; NaN at k = 0), and with ``return_aux`` the estimator's
+    AUX outputs (N, len(AUX); :data:`pmsm.plugins.contracts.AUX`). A particle filter draws from the stream of run 0
+    of ``seed``.
+    """
+    est = _pick(ESTIMATORS, estimator)
+    sc = get_scenario(scenario)
+    y = np.ascontiguousarray(y, dtype=float)
+    u = np.ascontiguousarray(u, dtype=float)
+    if y.ndim != 2 or y.shape[1] != 2 or u.shape != y.shape:
+        raise ValueError(f"y and u must both be (N, 2) arrays, got {y.shape} and {u.shape}")
+    if y.shape[0] < 2:
+        raise ValueError("at least 2 samples are needed")
+    check_memory(offline_memory(y.shape[0]), f"{y.shape[0]} samples", "filter the recording in pieces")
+    ep = est.make_params(config or DriveConfig(), **_options(est, "estimator", estimator_options))
+    n = y.shape[0]
+    xh = np.empty((n, 4))
+    Ph = np.empty((n, 4, 4))
+    nis = np.empty(n)
+    aux = np.empty((n, len(AUX)))
+    offline_kernel(est)(ep, sc.x0, sc.P0, y, u, check_seed(seed), xh, Ph, nis, aux)
+    if return_aux:
+        return xh, Ph, nis, aux
+    return xh, Ph, nis

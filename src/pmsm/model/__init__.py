@@ -1,0 +1,1 @@
+"""The drive model: parameters and their physical ranges, the motor's equations, the frame transforms."""

@@ -1,0 +1,1 @@
+"""Numerical infrastructure of the kernels: numba compilation and small allocation-free linear algebra."""

@@ -1,0 +1,105 @@
+"""The plug-in contracts that let any estimator run with any controller and plant, unedited engine.
+
+A plug-in is a small frozen record of compiled (numba) pure functions plus a Python factory for their
+parameters. The engine (:mod:`pmsm.loop.engine`) closes over the functions and compiles one closed loop per
+combination; it never looks inside a plug-in's parameters or work arrays.
+
+Shared signals, all ``float64``:
+
+- ``x`` (4,), the true state ``[i_alpha, i_beta, omega, theta]``; ``u`` (2,) the input.
+- The *belief* every estimator publishes after each step: ``xh`` (4,) the mean and ``Ph`` (4, 4) the
+  covariance, in the same state order. An estimator that treats the currents as measured inputs (the
+  reduced EKF) publishes the measured currents with zero variance, so controllers always find the
+  currents they need in ``xh[:2]``.
+- ``ws``: an estimator's per-run work, whatever its ``init`` returns (a tuple of scratch arrays,
+  square-root factors, particles); the engine passes it back to ``step`` untouched, so a step
+  allocates nothing. A controller's ``ws`` is a zero-initialised ``float64`` array of ``work_size``.
+
+Contracts::
+
+    Plant.step(pp, x, u, T_L, z, x_next)        # u: the voltage reaching the motor; T_L: the sample's load;
+                                                # z: n_noise standard normals (z[:4] process, z[4:6] sensor)
+    Estimator.init(ep, x0, P0, y0, xh, Ph, st) -> ws  # x(0|0) from the prior; y0 the sample at t = 0;
+                                                # st: the run's own random stream (pmsm.numerics.rng.ESTIMATOR)
+    Estimator.step(ep, xh, Ph, ws, u, y) -> NIS # predict with u_t, update with y_{t+1}
+    Estimator.aux(ep, ws, out)                  # out (len(AUX),): extra estimates for trajectories
+    Controller.init(cp, ws)
+    Controller.step(cp, ws, xh, Ph, x, ref, t, u)  # writes u_t; ref[k] = omega_bar_k for k = 0..N (read
+                                                # ref[min(t + k, N)] for a preview); x is for oracles only
+
+Block forms (optional; :mod:`pmsm.loop.blocks`). The same steps for a block of B runs at once, every signal laid
+out ``[component, run]``: ``X`` (4, B), ``U`` (2, B), ``Z`` (n_noise, B), ``XH`` (4, B), ``PH`` (4, 4, B). A
+block step must do, run by run, exactly the arithmetic of the single step (tests/test_blocks.py checks every
+registered plug-in that has one, bit for bit); a loop whose plug-ins all have one runs in blocks::
+
+    Plant.block_init(pp, B) -> W                # optional: the block's scratch (None: W is 0)
+    Plant.block_step(pp, X, U, T_L, Z, X_next, W)
+    Estimator.block_init(ep, x0, P0, Y0, XH, PH, streams) -> W  # streams (B,) uint64: each run's ESTIMATOR
+                                                # stream state; W: the block's work (scratch), any tuple
+    Estimator.block_step(ep, XH, PH, W, U, Y, NIS)  # NIS (B,) written
+    Controller.block_init(cp, CW) -> W          # CW (work_size, B): the runs' controller states (zeroed)
+    Controller.block_step(cp, CW, W, XH, PH, X, ref, t, U)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pmsm.numerics.jit import kernel
+
+__all__ = ["AUX", "Controller", "Estimator", "Plant", "no_aux"]
+
+#: What an estimator may publish beside its belief (recorded in trajectories; NaN where it has none):
+#: the load torque estimate and its variance (load-aware filters), and the posterior mass near the
+#: mirror hypothesis ``theta_hat + pi`` (filters that can hold two modes).
+AUX = ("T_L_hat", "var_T_L", "mirror_mass")
+
+
+@kernel
+def no_aux(ep, ws, out) -> None:
+    """The default :attr:`Estimator.aux`: nothing beyond the belief."""
+    for i in range(out.shape[0]):
+        out[i] = math.nan
+
+
+@dataclass(frozen=True)
+class Plant:
+    name: str
+    description: str
+    step: Any
+    make_params: Callable[..., tuple]  # (plant config, **options) -> params
+    n_noise: int = 6
+    options: tuple[str, ...] = ()  # keyword options of make_params, set by the scenario's truth
+    block_step: Any = None  # the block form of ``step`` (None: the plant runs lane by lane from ``step``)
+    block_init: Any = None  # (pp, B) -> the block form's scratch; None: it needs none
+
+
+@dataclass(frozen=True)
+class Estimator:
+    name: str
+    description: str
+    init: Any
+    step: Any
+    make_params: Callable[..., tuple]  # (config, **options) -> params; raises ValueError on bad options
+    nees_start: int = 0  # the belief's states from this index on are estimated (NEES is taken over them)
+    options: tuple[str, ...] = ()  # keyword options of make_params
+    aux: Any = no_aux  # (ep, ws, out) -> None: fills AUX (called only when a trajectory is recorded)
+    covariance: bool = True  # False: Ph is a stated fixed covariance, not a belief (NEES reported as NaN)
+    block_init: Any = None  # the block forms of init and step (None: per-run path only)
+    block_step: Any = None
+
+
+@dataclass(frozen=True)
+class Controller:
+    name: str
+    description: str
+    init: Any
+    step: Any
+    make_params: Callable[..., tuple]  # (config, **options) -> params; raises ValueError on bad options
+    work_size: Callable[[tuple], int] = lambda params: 1
+    options: tuple[str, ...] = ()
+    block_init: Any = None  # the block forms of init and step (None: per-run path only)
+    block_step: Any = None

@@ -1,0 +1,100 @@
+"""Plug-ins by name, imported on first use: names and descriptions without numba.
+
+A :class:`Registry` maps a name to a plug-in record (:mod:`pmsm.plugins.contracts`) and holds, for each, a one-line
+description and where the record lives (``"module:attribute"``, or a function that builds it). Listing
+names and descriptions imports nothing, so ``pmsm scenarios``, ``--help`` and every name check start in a
+fraction of a second; looking a plug-in up imports its module (and numba) once. The registries:
+
+- :data:`pmsm.estimators.ESTIMATORS` and :data:`pmsm.controllers.CONTROLLERS`, declared in those packages'
+  ``__init__``;
+- :data:`PLANTS`, declared here (``pmsm.truth.plants`` re-exports it).
+
+A test loads every entry and checks that the record's name and description are the ones registered here,
+and that no plug-in record of the package is left unregistered.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from collections.abc import Callable, Iterator, Mapping
+from typing import Generic, TypeVar
+
+__all__ = ["PLANTS", "Registry", "close_names", "unknown_name"]
+
+T = TypeVar("T")
+
+
+def close_names(name: str, choices: list[str] | tuple[str, ...], n: int = 2) -> list[str]:
+    """The names in ``choices`` close to ``name`` (typos: a dropped, doubled or swapped character)."""
+    return difflib.get_close_matches(name, list(choices), n=n, cutoff=0.75)
+
+
+def unknown_name(what: str, name: str, choices: list[str] | tuple[str, ...]) -> str:
+    """The one-line message for an unknown name, with close names first when there are any."""
+    near = close_names(name, choices)
+    hint = f"did you mean {' or '.join(repr(c) for c in near)}? " if near else ""
+    return f"unknown {what} {name!r}; {hint}choose from {', '.join(choices)}"
+
+
+class Registry(Mapping[str, T], Generic[T]):
+    """Name -> plug-in record, each imported on first access (see the module docstring)."""
+
+    def __init__(self, what: str, entries: dict[str, tuple[str, str | Callable[[], T]]]) -> None:
+        self.what = what
+        self._entries = dict(entries)
+        self._loaded: dict[str, T] = {}
+
+    def description(self, name: str) -> str:
+        return self._entries[name][0]
+
+    def descriptions(self) -> dict[str, str]:
+        """Every name with its description, importing nothing."""
+        return {name: desc for name, (desc, _) in self._entries.items()}
+
+    def __getitem__(self, name: str) -> T:
+        if name not in self._loaded:
+            if name not in self._entries:
+                raise KeyError(name)
+            target = self._entries[name][1]
+            if callable(target):
+                self._loaded[name] = target()
+            else:
+                module, attr = target.split(":")
+                self._loaded[name] = getattr(importlib.import_module(module), attr)
+        return self._loaded[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def pick(self, name: str) -> T:
+        """The plug-in called ``name``; ``ValueError`` naming close names and the choices otherwise."""
+        if name not in self._entries:
+            raise ValueError(unknown_name(self.what, name, tuple(self._entries)))
+        return self[name]
+
+    def __repr__(self) -> str:
+        return f"Registry({self.what!r}, {list(self._entries)})"
+
+
+PLANTS: Registry = Registry(
+    "plant",
+    {
+        "euler-ab": ("the seed's Euler alpha-beta model (3) with N(0, Q) process noise", "pmsm.truth.plants:EULER_AB"),
+        "salient-dq": (
+            "salient d-q model (Ld, Lq) with N(0, Q) process noise",
+            "pmsm.truth.plants:SALIENT_DQ",
+        ),
+        "continuous": (
+            "the continuous model (1), RK4 with n_sub substeps per sample (voltage and load held), "
+            "N(0, Q) process noise",
+            "pmsm.truth.plants:CONTINUOUS",
+        ),
+    },
+)

@@ -1,0 +1,1 @@
+"""Reports: the generated Markdown tables, the HTML report and its figures."""

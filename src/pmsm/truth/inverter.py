@@ -1,0 +1,112 @@
+"""The inverter: the voltage limit, and on the truth's side the dead-time error and a computation delay.
+
+The limit (the circle ``|u| <= u_max`` or the box ``|u_alpha|, |u_beta| <= u_max``) is part of the nominal
+drive: the engine applies it to every controller output, so the estimator sees the voltage that was
+commanded within the limit; controllers may also call it to plan with it. What a real inverter adds on the
+way to the motor (:class:`ActuatorParams`: a one-sample delay, the dead-time error) belongs to the scenario's
+truth; the estimators do not know it. What the drive knows of it, a nominal dead-time voltage, it uses as real
+drives do (:func:`compensate`): to correct the command and the voltage its estimator is given.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from pmsm.model.params import Coeffs
+from pmsm.numerics.jit import inline_kernel
+
+__all__ = ["ActuatorParams", "compensate", "dead_time_error", "dead_time_estimate", "limit", "limit_dq", "saturate"]
+
+
+@inline_kernel
+def limit(co: Coeffs, u_alpha: float, u_beta: float) -> tuple[float, float]:
+    """The voltage limit on scalars: the box clips each axis, the circle keeps the direction of ``u``."""
+    m = co.u_max
+    if co.limit_box != 0.0:
+        return min(max(u_alpha, -m), m), min(max(u_beta, -m), m)
+    r2 = u_alpha * u_alpha + u_beta * u_beta
+    if r2 > m * m:
+        f = m / math.sqrt(r2)
+        return u_alpha * f, u_beta * f
+    return u_alpha, u_beta
+
+
+@inline_kernel
+def limit_dq(co: Coeffs, c: float, s: float, u_d: float, u_q: float) -> tuple[float, float]:
+    """The alpha-beta voltage of ``u_d, u_q`` given in the frame at the angle whose cosine and sine are ``c, s``
+    (the inverse Park transform), within the limit (:func:`limit`). The last stage of the PI cascade, and how an
+    agent's d-q action becomes a voltage (:mod:`pmsm.gym`)."""
+    return limit(co, c * u_d - s * u_q, s * u_d + c * u_q)
+
+
+@inline_kernel
+def saturate(co: Coeffs, u: np.ndarray) -> None:
+    """Project ``u`` (2,) onto the voltage limit, in place (:func:`limit`)."""
+    u[0], u[1] = limit(co, u[0], u[1])
+
+
+class ActuatorParams(NamedTuple):
+    """What happens to the controller's voltage on its way to the motor: the drive's dead-time compensation
+    (:func:`compensate`) and the scenario's truth (delay, dead time)."""
+
+    co: Coeffs  # the nominal drive: the voltage limit and dt
+    U_dt: float  # the truth's dead-time voltage error per phase [V]
+    delay: int  # 1: the voltage computed at t is applied from t + 1 to t + 2 (computation delay)
+    U_comp: float = 0.0  # the drive's nominal dead-time voltage [V] (0: no compensation)
+    i_band: float = 0.05  # [A]: the compensation's sign is linear within +-i_band
+    precompensate: bool = True  # subtract the estimated error from the command
+
+
+@inline_kernel
+def _phase_currents(i_alpha: float, i_beta: float) -> tuple[float, float]:
+    """Phases b and c of the amplitude-invariant inverse Clarke transform (phase a is ``i_alpha``)."""
+    return -0.5 * i_alpha + 0.5 * math.sqrt(3.0) * i_beta, -0.5 * i_alpha - 0.5 * math.sqrt(3.0) * i_beta
+
+
+@inline_kernel
+def _clarke(v_a: float, v_b: float, v_c: float) -> tuple[float, float]:
+    return (2.0 * v_a - v_b - v_c) / 3.0, (v_b - v_c) / math.sqrt(3.0)
+
+
+@inline_kernel
+def dead_time_error(U_dt: float, i_alpha: float, i_beta: float) -> tuple[float, float]:
+    """The alpha-beta voltage error of phase errors ``-U_dt sign(i_phase)`` (amplitude-invariant Clarke).
+
+    The dead time between the switching of a leg's two transistors makes the phase voltage lag the
+    command by about ``U_dt = V_dc t_dead / T_s`` against the phase current (Holtz, Proc. IEEE 1994).
+    """
+    i_b, i_c = _phase_currents(i_alpha, i_beta)
+    return _clarke(-U_dt * np.sign(i_alpha), -U_dt * np.sign(i_b), -U_dt * np.sign(i_c))
+
+
+@inline_kernel
+def _smooth_sign(i: float, band: float) -> float:
+    return min(1.0, max(-1.0, i / band))
+
+
+@inline_kernel
+def dead_time_estimate(U: float, band: float, i_alpha: float, i_beta: float) -> tuple[float, float]:
+    """:func:`dead_time_error` as a drive estimates it from measured currents: each phase's sign smoothed
+    linearly over ``+-band`` [A], so that measurement noise near a zero crossing does not flip the correction
+    (as phobia does; VESC uses the plain sign)."""
+    i_b, i_c = _phase_currents(i_alpha, i_beta)
+    return _clarke(-U * _smooth_sign(i_alpha, band), -U * _smooth_sign(i_b, band), -U * _smooth_sign(i_c, band))
+
+
+@inline_kernel
+def compensate(ap: ActuatorParams, u_alpha: float, u_beta: float, y_alpha: float, y_beta: float):
+    """The drive's dead-time compensation of the limited command ``u`` with the measured currents ``y``.
+
+    Returns ``(c_alpha, c_beta, v_alpha, v_beta)``: the command sent to the inverter (``u - e_hat`` within the
+    voltage limit where ``precompensate``, else ``u``) and the voltage the estimator is told reaches the motor,
+    the command plus ``e_hat`` (:func:`dead_time_estimate`). Without compensation both are ``u``.
+    """
+    if ap.U_comp <= 0.0:
+        return u_alpha, u_beta, u_alpha, u_beta
+    e0, e1 = dead_time_estimate(ap.U_comp, ap.i_band, y_alpha, y_beta)
+    if ap.precompensate:
+        u_alpha, u_beta = limit(ap.co, u_alpha - e0, u_beta - e1)
+    return u_alpha, u_beta, u_alpha + e0, u_beta + e1
