@@ -11,7 +11,7 @@ blocks of 32 runs): what the environment's loop costs against the study's on the
     python benchmarks/gym_steps.py [--estimator ekf] [--envs 1024] [--threads 1] [--seconds 3] [--store]
 
 ``--store`` records the figures in docs/results/gym_steps.json and rewrites the ``gym-speed`` block of docs/gym.md
-from it (tests/test_gym.py checks that the block is the stored figures).
+from it (tests/loop/test_gym.py checks that the block is the stored figures).
 """
 
 from __future__ import annotations

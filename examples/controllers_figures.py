@@ -14,7 +14,7 @@ Parts:
   time, which a busy machine does not inflate (the wall time is stored beside it);
 
 Writes docs/results/controllers.json (each part as it finishes: an interrupted run resumes) and the
-``controllers-*`` blocks of docs/controllers.md; tests/test_docs.py checks the prose against the JSON.
+``controllers-*`` blocks of docs/controllers.md; tests/replay/test_docs.py checks the prose against the JSON.
 
     python examples/controllers_figures.py [--parts table,sweeps,d_current,lock,gsf,cost] [--scale 1] [--fresh]
 """

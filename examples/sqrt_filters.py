@@ -11,7 +11,7 @@ keeps float32 operands in float32; LAPACK's ``sgeqrf`` does the square-root form
   as if ``P-`` were exactly symmetric, and no symmetrisation: the plain recursion of the seed's EKF (docs/model.md,
   'The extended Kalman filter') as a cost-conscious implementation writes it.
 
-In float64 the first two are the plug-ins (tests/test_sqrt_filters.py checks them against
+In float64 the first two are the plug-ins (tests/unit/test_sqrt_filters.py checks them against
 ``estimate_offline`` to 1e-9). Measured per step: the smallest eigenvalue of the (symmetric part of the)
 covariance, its asymmetry ``max |P - P'|``, and its relative error ``max |P - P_ref| / max |P_ref|``
 against the float64 plug-in. Also the conditioning of the float64 EKF over long horizons with

@@ -1,4 +1,4 @@
-"""Render docs/metrics.md's tables from the column schema (pmsm.loop.columns); tests/test_columns.py checks them.
+"""Render docs/metrics.md's tables from the column schema (pmsm.loop.columns); tests/unit/test_columns.py checks them.
 
 python tools/render_schema_docs.py
 """

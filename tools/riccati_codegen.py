@@ -1,6 +1,6 @@
 """Generate :mod:`pmsm.controllers.riccati_unrolled`: the Riccati recursion of :mod:`pmsm.controllers.lq` unrolled
 for each LQ controller's zero pattern, as straight-line code (see that module's docstring for why and how it
-stays bit for bit the generic kernel's). tests/test_lq.py regenerates it and compares.
+stays bit for bit the generic kernel's). tests/unit/test_lq.py regenerates it and compares.
 
     python tools/riccati_codegen.py
 """

@@ -32,7 +32,7 @@ env with ``reset(seed=s)`` runs runs ``0 .. N-1`` of seed ``s``, and sub-environ
 policy's runs pair with PI's run by run. ``reset(seed=[s_0, ..])`` follows gymnasium's per-environment seeds
 instead: sub-environment ``i`` runs runs ``0, 1, ..`` of seed ``s_i``, as ``N`` single environments would. With
 the same seed and run, the PI cascade's d-q voltages replayed through the environment give the trajectory
-and metrics of :func:`pmsm.loop.simulation.simulate` bit for bit (tests/test_gym.py; exact where the action scale is
+and metrics of :func:`pmsm.loop.simulation.simulate` bit for bit (tests/loop/test_gym.py; exact where the action scale is
 a power of two, since ``x / 100 * 100`` is not always ``x``).
 
 ``info``: ``state`` (the true ``x_{t}``, float64), ``run`` and ``seed``; at an episode's end also ``metrics``

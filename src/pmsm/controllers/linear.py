@@ -6,7 +6,7 @@ values) and
 acts as the agent did: ``a = clip(b + W f, -1, 1)`` (2,), the d-q voltage ``a * action_scale`` in the estimated
 frame (the true one for ``observe = "true"``), through the inverse Park transform and the limit
 (:func:`pmsm.truth.inverter.limit_dq`). The same arithmetic as the environment's step, so a policy's runs in a study are
-its episodes in the environment, bit for bit, seed for seed (tests/test_gym.py).
+its episodes in the environment, bit for bit, seed for seed (tests/loop/test_gym.py).
 
 The weights come from a JSON file named by the controller option ``weights`` (``controller_options={"weights":
 "policy.json"}``; on the command line the controller options' ``weights=FILE``), as :func:`save_policy` writes it;

@@ -37,7 +37,7 @@ from the study's seed 0: PI at ``P_theta = 10``, 2,000 runs, had no wrong-direct
 within 0.1 % of 179.2 for every one of ``M = 5, 9, 15`` and ``merge_gate = 0.05, 0.5, 2`` (NEES 4.01 to
 4.03); the gate trades nothing measurable for speed (2.4 to 3.2 M steps/s on 2 cores).
 
-Checked against a particle filter with the optimal proposal (100,000 particles, ``tests/test_gsf.py``):
+Checked against a particle filter with the optimal proposal (100,000 particles, ``tests/unit/test_gsf.py``):
 over the first 100 samples at ``P_theta = 10``, while the angle is still ambiguous, the posterior mass within
 pi/2 of the true angle agrees to within 0.02 and the mean angle to within 0.04 rad.
 

@@ -28,7 +28,7 @@ weights its component along the mean is an average of the points' cosines about 
 angle points lie within pi/2 of the mean (for a diagonal prior at least 1/2 whatever ``P_theta``). With a
 negative centre weight (``alpha < 1`` with ``kappa = 0``; Wan and van der Merwe suggest ``alpha = 1e-3``,
 i.e. ``Wm_0 = 1 - 1/alpha^2``) that component is about ``1 - P_theta / 2`` for a small spread, so beyond
-``P_theta = 2`` it points backwards and the predicted mean angle jumps by pi (tests/test_ukf.py).
+``P_theta = 2`` it points backwards and the predicted mean angle jumps by pi (tests/unit/test_ukf.py).
 
 The angle and ``P_theta = 10`` (aliasing). Sigma points are placed in the chart of the mean angle; a point
 whose angle offset ``sqrt(n + lambda) L_i[3]`` exceeds pi lands, on the circle, on the other side of the mean,

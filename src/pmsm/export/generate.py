@@ -1,7 +1,7 @@
 """The C generator of ``pmsm export``: an estimator and a controller as a portable C99 library.
 
 Why generated, and from what. The library must do the compiled kernels' arithmetic, operation for operation,
-so that its double build can be checked against them to rounding (tests/test_export.py) and a drive engineer
+so that its double build can be checked against them to rounding (tests/loop/test_export.py) and a drive engineer
 need not write the filter again by hand. Each concept has one C template in ``templates/`` (package data),
 written once after its numba kernel and named after it: ``ekf.c`` (model (3), its Jacobian, the time update
 and the Joseph-form measurement update of any n-state filter whose first two states are the currents),

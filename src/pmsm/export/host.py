@@ -1,7 +1,7 @@
 """The exported library on the host: built with the system's C compiler, loaded with ctypes, replayed along a
 recorded run and closed around the project's plant.
 
-Why here and not only in the tests. The same three uses serve the test suite (tests/test_export.py), the
+Why here and not only in the tests. The same three uses serve the test suite (tests/loop/test_export.py), the
 measurement scripts (benchmarks/export_speed.py, tools/export_table.py) and a user who wants to see what the
 float32 build does to a study: :func:`replay` runs the library over a recorded run's measurements and request,
 :func:`plugins` wraps it as an :class:`pmsm.plugins.contracts.Estimator` and a

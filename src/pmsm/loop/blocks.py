@@ -10,7 +10,7 @@ neighbouring runs into vector registers.
 
 Bit for bit. Each run still executes exactly the arithmetic of the per-run path, in the same order (no
 fast-math, so neither vectorisation nor interleaving may reassociate): a block kernel is checked against the
-per-run kernel, run by run, for every plug-in that has one (tests/test_blocks.py), and results depend neither
+per-run kernel, run by run, for every plug-in that has one (tests/loop/test_blocks.py), and results depend neither
 on the block size nor on the threads. A run that diverges is masked from then on (its metrics frozen at the
 step where the per-run path stops) while the block's other runs go on.
 

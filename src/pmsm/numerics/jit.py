@@ -6,7 +6,7 @@ zero-check branches slow the small-matrix code.
 
 No fast-math: strict IEEE arithmetic costs nothing measurable here (benchmarks/closed_loop.py), keeps
 results independent of how a plug-in is inlined, and keeps ``isfinite`` checks alive (``reassoc`` with
-``nsz`` lets LLVM fold ``isfinite(a + b)`` to true; tests/test_engine.py pins that the check works).
+``nsz`` lets LLVM fold ``isfinite(a + b)`` to true; tests/loop/test_engine.py pins that the check works).
 numba's on-disk cache is keyed on the sources (each kernel's entries are dropped when any file of the package
 changes, :func:`_key_data_files`), not on these settings: after changing them, delete the ``*.nbi``/``*.nbc``
 files under ``src/pmsm/**/__pycache__``.

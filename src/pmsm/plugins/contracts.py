@@ -29,7 +29,7 @@ Contracts::
 
 Block forms (optional; :mod:`pmsm.loop.blocks`). The same steps for a block of B runs at once, every signal laid
 out ``[component, run]``: ``X`` (4, B), ``U`` (2, B), ``Z`` (n_noise, B), ``XH`` (4, B), ``PH`` (4, 4, B). A
-block step must do, run by run, exactly the arithmetic of the single step (tests/test_blocks.py checks every
+block step must do, run by run, exactly the arithmetic of the single step (tests/loop/test_blocks.py checks every
 registered plug-in that has one, bit for bit); a loop whose plug-ins all have one runs in blocks::
 
     Plant.block_init(pp, B) -> W                # optional: the block's scratch (None: W is 0)

@@ -125,7 +125,7 @@ def test_the_stored_studies_rerun_from_an_empty_cache_as_docs_say():
     """docs/architecture.md's account of the reruns is what `pmsm study diff --json` recorded."""
     import json
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     record = json.loads((root / "docs/results/cache_reruns.json").read_text())
     baseline, salient = (r["diff"] for r in record["reruns"][:2])
     checks = record["reruns"][2]["check_runs"]

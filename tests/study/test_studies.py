@@ -17,7 +17,7 @@ from pmsm.studies.store import Store
 from pmsm.studies.study import run_chunk, tasks_of
 from pmsm.studies.studyfile import load_study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 RESULTS = ROOT / "docs/results.md"
 

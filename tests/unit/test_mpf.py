@@ -436,7 +436,7 @@ def test_rmse_is_within_5_percent_of_the_ekf_in_the_easy_scenario():
 
 def test_keeps_the_runs_the_ekf_loses_at_p_theta_10():
     """Runs 124 and 182 of seed 0 at P_theta = 10, the first two that PI + EKF drives the wrong way (as the
-    Gaussian sum, tests/test_gsf.py): PI on the MPF turns them the right way."""
+    Gaussian sum, tests/unit/test_gsf.py): PI on the MPF turns them the right way."""
     for run in (124, 182):
         kw = dict(controller="pi", runs=1, first_run=run, seed=0)
         assert run_study("seed-ptheta-10", estimator="ekf", **kw).per_run["wrong_direction"][0] == 1

@@ -17,7 +17,7 @@ from pmsm.studies.studyfile import load_study
 from pmsm.truth.scenarios import SCENARIOS
 from pmsm.truth.scenarios import parse_scenario as _parse
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PRIOR = "[prior]\nx0 = [0.0, 0.0, 1.0, 1.5707963267948966]\nP0 = [0.01, 0.01, 0.01, 0.01]\n"
 SCENARIO = 'name = "mine"\nhorizon_s = 0.01\n' + PRIOR
 

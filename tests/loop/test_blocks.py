@@ -144,7 +144,7 @@ NAN_WHEN_FAST = Controller(
 
 
 def test_diverging_runs_are_masked_in_their_block():
-    kw = {"runs": 20, "horizon_s": 0.05, "seed": 5}  # as tests/test_engine.py: some of these runs diverge
+    kw = {"runs": 20, "horizon_s": 0.05, "seed": 5}  # as tests/loop/test_engine.py: some of these runs diverge
     ref = _study("seed-ptheta-0.01", "ekf", NAN_WHEN_FAST, 1, 1, **kw)
     div = ref.per_run["diverged"] == 1.0
     assert 0 < div.sum() < 20

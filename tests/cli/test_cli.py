@@ -419,7 +419,7 @@ def test_scenarios_format_is_a_valid_scenario_and_the_text_readme_shows(capsys):
     assert sc.name == "load-step" and sc.truth.plant == "euler-ab"
     for key in ("[prior]", "[reference]", "[load]", "[truth]", "[truth.inverter]", "[truth.sensor]", "horizon_s"):
         assert key in out, key
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "scenarios.md").read_text()
     assert f"```toml\n{FORMAT}```" in doc
     code, out, _ = run(capsys, "scenarios", "--help")
     assert code == 0 and "pmsm scenarios --format" in out and "docs/scenarios.md" in out

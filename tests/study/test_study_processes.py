@@ -21,7 +21,7 @@ from pmsm.loop.simulation import run_study
 from pmsm.studies.study import run_study_file
 from pmsm.studies.studyfile import parse_study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RUNS, HORIZON, CHUNK, SEED = 240, 1.0, 12, 11
 TEXT = f"""
 name = "kill-me"

@@ -331,7 +331,7 @@ def test_docs_tables_and_quoted_figures_follow_from_the_stored_results():
 
     import pyarrow.parquet as pq
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     study = runpy.run_path(str(root / "examples" / "bound_study.py"))  # the script's functions, not its main
     data = json.loads((root / "docs/results/bound.json").read_text())
     text = (root / "docs/bound.md").read_text()

@@ -15,7 +15,7 @@ from pmsm.loop.simulation import estimate_offline
 from pmsm.model.params import DriveConfig
 from pmsm.truth.scenarios import get_scenario, scenario_names
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = scenario_names("seed")
 STORED = json.loads((ROOT / "docs/results/sqrt_filters.json").read_text())
 SHORT = 1200  # samples (0.15 s): past every step where the plain forms go wrong in float32, and float64's non-PD

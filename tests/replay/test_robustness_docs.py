@@ -15,7 +15,7 @@ from pmsm.studies.results import store_records
 from pmsm.studies.study import run_chunk, tasks_of
 from pmsm.studies.studyfile import load_study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 RESULTS = ROOT / "docs/results.md"
 DOC = ROOT / "docs/robustness.md"

@@ -336,7 +336,7 @@ def policy_file(tmp_path_factory):
     W[1, 1] = -0.2
     W[0, 0] = -0.2
     path = tmp_path_factory.mktemp("policy") / "policy.json"
-    save_policy(path, W, np.array([0.0, 0.001]), action_scale=100.0, trained={"by": "tests/test_gym.py"})
+    save_policy(path, W, np.array([0.0, 0.001]), action_scale=100.0, trained={"by": "tests/loop/test_gym.py"})
     return path
 
 
@@ -418,7 +418,7 @@ def test_docs_figures_are_the_stored_measurements():
 
     from pmsm.controllers.linear import DEFAULT_WEIGHTS, load_policy
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
 
     def module(path):
         spec = importlib.util.spec_from_file_location(path.stem, path)

@@ -174,7 +174,7 @@ def _load_script(path: str):
     import importlib.util
     from pathlib import Path
 
-    file = Path(__file__).resolve().parents[1] / path
+    file = Path(__file__).resolve().parents[2] / path
     spec = importlib.util.spec_from_file_location(file.stem, file)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -196,7 +196,7 @@ def test_docs_tables_are_rendered_from_the_stored_measurements():
     import json
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     doc = (root / "docs" / "export.md").read_text()
     tool = _load_script("tools/export_table.py")
     data = json.loads((root / "docs" / "results" / "export.json").read_text())

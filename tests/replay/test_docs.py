@@ -11,7 +11,7 @@ import pytest
 
 from pmsm.report.tables import replace_block, results_table
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 RESULTS = ROOT / "docs" / "results.md"  # the results moved out of README (issue 21)
 

@@ -18,7 +18,7 @@ from pmsm.loop import columns
 from pmsm.loop.columns import FIGURES, METRICS, RUN_COLUMNS, Column, Figure, RunColumn, register_metric, summarize
 from pmsm.loop.engine import METRICS as ENGINE_METRICS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _block(text: str, name: str) -> str:

@@ -13,7 +13,7 @@ import pytest
 
 from pmsm.loop.simulation import run_study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs/results.md"
 DOC = ROOT / "docs/estimator-study.md"
 STORE = ROOT / "docs/results/estimator_study"

@@ -24,7 +24,7 @@ from pmsm.cli import main
 from pmsm.io.files import write_table
 
 DT = 125e-6
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # as root every folder is writable, but sysfs still refuses new files: a real "permission denied"
 UNWRITABLE = "/sys/pmsm-test.csv" if os.geteuid() == 0 else "ro/x.csv"
 

@@ -18,7 +18,7 @@ import pytest
 
 from pmsm.studies.store import Store
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIRST_RUNS = 2
 
 

@@ -429,7 +429,7 @@ def test_pmsm_estimate_writes_the_load_columns(loaded_data, tmp_path, capsys):
 
 # --- the stored study (docs/results/load.json, docs/load.md) -------------------------------------------
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ import pytest
 from pmsm.loop.metrics import mcnemar_exact, wilson_interval
 from pmsm.report.tables import results_table
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs/estimators.md"
 
 
