@@ -53,7 +53,30 @@ STATE_NAMES = ("i_alpha", "i_beta", "omega", "theta")
 def g_sc(
     co: Coeffs, i_a: float, i_b: float, w: float, th: float, s: float, c: float, u_a: float, u_b: float, T_L: float
 ) -> tuple[float, float, float, float]:
-    """Model (3) on scalars, with ``s, c`` the sine and cosine of ``th`` (computed once by the caller)."""
+    """Model (3) on scalars, with ``s, c`` the sine and cosine of ``th`` (computed once by the caller).
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    i_a, i_b : float
+        Stator currents [A].
+    w : float
+        Electrical speed [rad/s].
+    th : float
+        Electrical angle [rad].
+    s, c : float
+        ``sin(th)``, ``cos(th)`` [-].
+    u_a, u_b : float
+        Stator voltages [V].
+    T_L : float
+        Load torque [N m] (the estimators' models take 0).
+
+    Returns
+    -------
+    tuple of float
+        ``(i_alpha, i_beta, omega, theta)`` at t+1 [A, A, rad/s, rad].
+    """
     return (
         co.a * i_a + co.b * w * s + co.c * u_a,
         co.a * i_b - co.b * w * c + co.c * u_b,
@@ -72,7 +95,24 @@ def g_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: float,
 
 @kernel
 def g(co: Coeffs, x: np.ndarray, u: np.ndarray, T_L: float = 0.0) -> np.ndarray:
-    """Model (3): ``x_{t+1} = g(x_t, u_t)`` (a new array)."""
+    """Model (3): ``x_{t+1} = g(x_t, u_t)`` (a new array).
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    x : ndarray
+        The state ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad], shape (4,).
+    u : ndarray
+        The voltage ``[u_alpha, u_beta]`` [V] applied during the step, shape (2,).
+    T_L : float
+        Load torque [N m] (the estimators' models take 0).
+
+    Returns
+    -------
+    ndarray
+        The state at t+1, shape (4,).
+    """
     out = np.empty(4)
     g_into(co, x, u[0], u[1], T_L, out)
     return out
@@ -103,14 +143,38 @@ def jacobian_A_into(co: Coeffs, x: np.ndarray, A: np.ndarray) -> None:
 
 @kernel
 def jacobian_A(co: Coeffs, x: np.ndarray) -> np.ndarray:
-    """``A = dg/dx`` at ``x`` (docs/model.md, 'The Euler model (3)')."""
+    """``A = dg/dx`` at ``x`` (docs/model.md, 'The Euler model (3)').
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    x : ndarray
+        The state ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad], shape (4,).
+
+    Returns
+    -------
+    ndarray
+        The Jacobian of :func:`g` in the state, shape (4, 4).
+    """
     A = np.empty((4, 4))
     jacobian_A_into(co, x, A)
     return A
 
 
 def input_matrix(co: Coeffs) -> np.ndarray:
-    """``B = dg/du``: ``c`` on the two current rows."""
+    """``B = dg/du``: ``c`` on the two current rows.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+
+    Returns
+    -------
+    ndarray
+        The input matrix of model (3) [A/V], shape (4, 2); constant, since (3) is linear in ``u``.
+    """
     B = np.zeros((4, 2))
     B[0, 0] = B[1, 1] = co.c
     return B
@@ -118,7 +182,24 @@ def input_matrix(co: Coeffs) -> np.ndarray:
 
 @inline_kernel
 def reduced_g(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float) -> tuple[float, float]:
-    """Model (8): ``[omega, theta]_{t+1}`` given the currents at t."""
+    """Model (8): ``[omega, theta]_{t+1}`` given the currents at t.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    omega : float
+        Electrical speed [rad/s].
+    theta : float
+        Electrical angle [rad].
+    i_alpha, i_beta : float
+        The measured stator currents [A] at t.
+
+    Returns
+    -------
+    tuple of float
+        ``(omega, theta)`` at t+1 [rad/s, rad].
+    """
     return (
         co.d * omega + co.e * (i_beta * math.cos(theta) - i_alpha * math.sin(theta)),
         theta + co.dt * omega,
@@ -127,8 +208,21 @@ def reduced_g(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: fl
 
 @inline_kernel
 def reduced_A_into(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float, A: np.ndarray) -> None:
-    """Jacobian of model (8) in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)'), written into ``A``
-    (2x2)."""
+    """Jacobian of model (8) in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)'), written into ``A``.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    omega : float
+        Electrical speed [rad/s].
+    theta : float
+        Electrical angle [rad].
+    i_alpha, i_beta : float
+        The measured stator currents [A] at t.
+    A : ndarray
+        Output, shape (2, 2).
+    """
     A[0, 0] = co.d
     A[0, 1] = -co.e * (i_beta * math.sin(theta) + i_alpha * math.cos(theta))
     A[1, 0] = co.dt
@@ -137,7 +231,24 @@ def reduced_A_into(co: Coeffs, omega: float, theta: float, i_alpha: float, i_bet
 
 @kernel
 def reduced_A(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: float) -> np.ndarray:
-    """Jacobian of model (8) in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)')."""
+    """Jacobian of model (8) in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)').
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    omega : float
+        Electrical speed [rad/s].
+    theta : float
+        Electrical angle [rad].
+    i_alpha, i_beta : float
+        The measured stator currents [A] at t.
+
+    Returns
+    -------
+    ndarray
+        Shape (2, 2).
+    """
     A = np.empty((2, 2))
     reduced_A_into(co, omega, theta, i_alpha, i_beta, A)
     return A
@@ -145,14 +256,40 @@ def reduced_A(co: Coeffs, omega: float, theta: float, i_alpha: float, i_beta: fl
 
 @inline_kernel
 def reduced_h(co: Coeffs, omega: float, theta: float) -> tuple[float, float]:
-    """Observation (9) as the back-EMF part: ``i_{t+1} - a i_t - c u_t = b omega [sin, -cos]``."""
+    """Observation (9) as the back-EMF part: ``i_{t+1} - a i_t - c u_t = b omega [sin, -cos]``.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    omega : float
+        Electrical speed [rad/s].
+    theta : float
+        Electrical angle [rad].
+
+    Returns
+    -------
+    tuple of float
+        The two predicted back-EMF current increments [A].
+    """
     return co.b * omega * math.sin(theta), -co.b * omega * math.cos(theta)
 
 
 @inline_kernel
 def reduced_C_into(co: Coeffs, omega: float, theta: float, C: np.ndarray) -> None:
-    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)'), written into
-    ``C`` (2x2)."""
+    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)'), into ``C``.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    omega : float
+        Electrical speed [rad/s].
+    theta : float
+        Electrical angle [rad].
+    C : ndarray
+        Output, shape (2, 2).
+    """
     s = math.sin(theta)
     c = math.cos(theta)
     C[0, 0] = co.b * s
@@ -163,7 +300,22 @@ def reduced_C_into(co: Coeffs, omega: float, theta: float, C: np.ndarray) -> Non
 
 @kernel
 def reduced_C(co: Coeffs, omega: float, theta: float) -> np.ndarray:
-    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)')."""
+    """Jacobian of :func:`reduced_h` in ``[omega, theta]`` (docs/model.md, 'The reduced model (8)-(9)').
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    omega : float
+        Electrical speed [rad/s].
+    theta : float
+        Electrical angle [rad].
+
+    Returns
+    -------
+    ndarray
+        Shape (2, 2).
+    """
     C = np.empty((2, 2))
     reduced_C_into(co, omega, theta, C)
     return C
@@ -202,7 +354,24 @@ def g_dq_into(co: Coeffs, x: np.ndarray, u_alpha: float, u_beta: float, T_L: flo
 
 @kernel
 def g_dq(co: Coeffs, x: np.ndarray, u: np.ndarray, T_L: float = 0.0) -> np.ndarray:
-    """Salient d-q model (a new array); see :func:`g_dq_into`."""
+    """Salient d-q model (a new array); see :func:`g_dq_into`.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    x : ndarray
+        The state ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad], shape (4,).
+    u : ndarray
+        The voltage ``[u_alpha, u_beta]`` [V] applied during the step, shape (2,).
+    T_L : float
+        Load torque [N m] (the estimators' models take 0).
+
+    Returns
+    -------
+    ndarray
+        The state at t+1, shape (4,).
+    """
     out = np.empty(4)
     g_dq_into(co, x, u[0], u[1], T_L, out)
     return out

@@ -63,8 +63,8 @@ class MotorParams(BaseModel):
     Ld: float | None = Field(None, description="d-axis inductance [H] (salient plant), default Ls")
     Lq: float | None = Field(None, description="q-axis inductance [H] (salient plant), default Ls")
     Psi_pm: float = Field(0.1989, description="permanent-magnet flux [Wb]")
-    kp: float = Field(1.5, description="Park constant")
-    p: float = Field(4.0, description="number of pole pairs (a whole number, kept as a float for the kernels)")
+    kp: float = Field(1.5, description="Park constant [-]")
+    p: float = Field(4.0, description="number of pole pairs [-] (a whole number, kept as a float for the kernels)")
     J: float = Field(0.04, description="moment of inertia [kg m^2]")
     B: float = Field(0.0, description="viscous friction [N m s]")
     dt: float = Field(125e-6, description="sampling period [s]")
@@ -77,17 +77,32 @@ class MotorParams(BaseModel):
 
     @property
     def L_d(self) -> float:
+        """The d-axis inductance [H] the salient plant uses: ``Ld``, or ``Ls`` where it is not given."""
         return self.Ls if self.Ld is None else self.Ld
 
     @property
     def L_q(self) -> float:
+        """The q-axis inductance [H] the salient plant uses: ``Lq``, or ``Ls`` where it is not given."""
         return self.Ls if self.Lq is None else self.Lq
 
 
 def rpm(omega: float | np.ndarray, p: float) -> float | np.ndarray:
-    """Electrical speed ``omega`` [rad/s] (the state's, everywhere in pmsm) as the shaft's speed in revolutions
-    per minute, for a drive of ``p`` pole pairs: ``omega / p * 60 / (2 pi)``. A person reads a drive's speed in
-    rpm; 1 rad/s electrical is 2.39 rpm on the test system's 4 pole pairs."""
+    """Electrical speed ``omega`` as the shaft's speed in revolutions per minute: ``omega / p * 60 / (2 pi)``.
+
+    A person reads a drive's speed in rpm; 1 rad/s electrical is 2.39 rpm on the test system's 4 pole pairs.
+
+    Parameters
+    ----------
+    omega : float or ndarray
+        Electrical speed [rad/s] (the state's, everywhere in pmsm).
+    p : float
+        Number of pole pairs [-].
+
+    Returns
+    -------
+    float or ndarray
+        The shaft's speed [rpm].
+    """
     return omega / p * (60.0 / (2.0 * np.pi))
 
 
@@ -166,15 +181,23 @@ class NoiseModel(BaseModel):
 
     @property
     def Q_array(self) -> np.ndarray:
+        """``Q`` as a 4x4 float array [A^2, A^2, (rad/s)^2, rad^2 on the diagonal]."""
         return np.array(self.Q, dtype=float)
 
     @property
     def R_array(self) -> np.ndarray:
+        """``R`` as a 2x2 float array [A^2]."""
         return np.array(self.R, dtype=float)
 
 
 class VoltageLimit(BaseModel):
-    """The inverter limit: the circle |u| <= u_max (default 100 V) or the box |u_alpha|, |u_beta| <= u_max."""
+    """The inverter limit: the circle |u| <= u_max (default 100 V) or the box |u_alpha|, |u_beta| <= u_max.
+
+    Attributes
+    ----------
+    kind : {"circle", "box"}
+        The limit's shape: a space-vector inverter's circle, or each phase voltage clipped on its own.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -188,13 +211,24 @@ class VoltageLimit(BaseModel):
 
     @property
     def value(self) -> float:
+        """The limit in force [V]: ``u_max``, or the shape's default (100 V circle, 50 V box)."""
         if self.u_max is not None:
             return self.u_max
         return 100.0 if self.kind == "circle" else 50.0
 
 
 class DriveConfig(BaseModel):
-    """Everything that defines the drive: motor, noise, voltage limit and load torque."""
+    """Everything that defines the drive: motor, noise, voltage limit and load torque.
+
+    Attributes
+    ----------
+    motor : MotorParams
+        The physical motor of model (1).
+    noise : NoiseModel
+        The Gaussian process and sensor noise of model (4).
+    limit : VoltageLimit
+        The inverter's voltage limit.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -221,13 +255,54 @@ class DriveConfig(BaseModel):
 
 
 class Coeffs(NamedTuple):
-    """Flat, numba-friendly coefficients of the discrete models (names as in docs/model.md)."""
+    """Flat, numba-friendly coefficients of the discrete models (names as in docs/model.md).
 
-    a: float  # 1 - Rs dt / Ls
-    b: float  # Psi_pm dt / Ls
-    c: float  # dt / Ls
-    d: float  # 1 - B dt / J
-    e: float  # dt kp p^2 Psi_pm / J
+    Derived by :func:`coeffs`, never typed in. Units below make ``x_{t+1} = g(x_t, u_t)`` of model (3) come
+    out in [A] and [rad/s].
+
+    Attributes
+    ----------
+    a : float
+        ``1 - Rs dt / Ls`` [-].
+    b : float
+        ``Psi_pm dt / Ls`` [A s] (times the speed [rad/s], a current).
+    c : float
+        ``dt / Ls`` [A/V].
+    d : float
+        ``1 - B dt / J`` [-].
+    e : float
+        ``dt kp p^2 Psi_pm / J`` [1/(A s)].
+    dt : float
+        Sampling period [s].
+    Rs : float
+        Stator resistance [ohm].
+    Ls : float
+        Stator inductance of the surface-magnet model [H].
+    Ld, Lq : float
+        d- and q-axis inductances [H] of the salient plant (``Ls`` unless given).
+    Psi_pm : float
+        Permanent-magnet flux [Wb].
+    kp : float
+        Park constant [-].
+    p : float
+        Number of pole pairs [-].
+    J : float
+        Moment of inertia [kg m^2].
+    B : float
+        Viscous friction [N m s].
+    load : float
+        ``p dt / J`` [1/(N m s)]: coefficient of ``T_L`` in the omega equation.
+    u_max : float
+        The voltage limit in force [V].
+    limit_box : float
+        1.0 for the box limit, 0.0 for the circle [-].
+    """
+
+    a: float
+    b: float
+    c: float
+    d: float
+    e: float
     dt: float
     Rs: float
     Ls: float
@@ -238,13 +313,24 @@ class Coeffs(NamedTuple):
     p: float
     J: float
     B: float
-    load: float  # p dt / J: coefficient of T_L in the omega equation
+    load: float
     u_max: float
-    limit_box: float  # 1.0 for the box limit, 0.0 for the circle
+    limit_box: float
 
 
 def coeffs(config: DriveConfig) -> Coeffs:
-    """Derive the discrete coefficients a..e (and the rest) from the physical parameters."""
+    """Derive the discrete coefficients a..e (and the rest) from the physical parameters.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The drive.
+
+    Returns
+    -------
+    Coeffs
+        What the compiled kernels take in place of ``config``.
+    """
     m = config.motor
     return Coeffs(
         a=1.0 - m.Rs * m.dt / m.Ls,
@@ -269,7 +355,23 @@ def coeffs(config: DriveConfig) -> Coeffs:
 
 
 def validation_message(error: ValidationError, source: str) -> str:
-    """One line for the first problem pydantic found in a configuration read from ``source``."""
+    """One line for the first problem pydantic found in a configuration read from ``source``.
+
+    A user sees one actionable line (the field, what was wrong, a close field name for a typo) instead of
+    pydantic's multi-line report.
+
+    Parameters
+    ----------
+    error : pydantic.ValidationError
+        What validating the configuration raised.
+    source : str
+        Where the configuration came from (a file name), the head of the line.
+
+    Returns
+    -------
+    str
+        The message.
+    """
     first = error.errors()[0]
     loc = tuple(first["loc"])
     where = ".".join(str(x) for x in loc) or "top level"
@@ -297,8 +399,18 @@ def validation_message(error: ValidationError, source: str) -> str:
 
 
 def refuse_duplicate_keys(text: str | bytes, source: str) -> None:
-    """A one-line ``ValueError`` if a JSON object in ``text`` gives a key twice (readers keep the last one
-    silently); text that is not JSON passes, for the caller's parser to say where it breaks."""
+    """A one-line ``ValueError`` if a JSON object in ``text`` gives a key twice.
+
+    JSON readers keep the last one silently; text that is not JSON passes, for the caller's parser to say
+    where it breaks.
+
+    Parameters
+    ----------
+    text : str or bytes
+        The JSON text.
+    source : str
+        Where it came from, the head of the message.
+    """
 
     def pairs(items: list[tuple[str, object]]) -> dict:
         seen: set[str] = set()
@@ -315,9 +427,23 @@ def refuse_duplicate_keys(text: str | bytes, source: str) -> None:
 
 
 def config_from_json(text: str | bytes, source: str = "configuration") -> DriveConfig:
-    """A :class:`DriveConfig` from JSON, strictly: a number must be a JSON number (``"0.28"`` is refused),
-    unknown fields are refused, and so is a field given twice (JSON readers keep the last one silently);
-    ``ValueError`` with one line naming the field otherwise."""
+    """A :class:`DriveConfig` from JSON, strictly.
+
+    A number must be a JSON number (``"0.28"`` is refused), unknown fields are refused, and so is a field
+    given twice (JSON readers keep the last one silently).
+
+    Parameters
+    ----------
+    text : str or bytes
+        The JSON text.
+    source : str
+        Where it came from, the head of every message.
+
+    Returns
+    -------
+    DriveConfig
+        The validated drive; ``ValueError`` with one line naming the field otherwise.
+    """
     refuse_duplicate_keys(text, source)
     try:
         return DriveConfig.model_validate_json(text, strict=True)
@@ -390,7 +516,18 @@ def load_config(path: str | os.PathLike[str], name: str | None = None) -> DriveC
 
 
 def psd_factor(S: np.ndarray) -> np.ndarray:
-    """A factor F with F F' = S for a symmetric PSD S (eigen-decomposition, so singular S works)."""
+    """A factor F with F F' = S for a symmetric PSD S (eigen-decomposition, so singular S works).
+
+    Parameters
+    ----------
+    S : array_like
+        Symmetric positive semi-definite matrix, shape (n, n).
+
+    Returns
+    -------
+    ndarray
+        ``F``, shape (n, n), C-contiguous.
+    """
     w, V = np.linalg.eigh(np.asarray(S, dtype=float))
     return np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
 
@@ -406,7 +543,7 @@ def mechanical_rpm(omega: float, pole_pairs: float) -> float:
     omega : float
         Electrical speed [rad/s].
     pole_pairs : float
-        Number of pole pairs ``p``.
+        Number of pole pairs ``p`` [-].
 
     Returns
     -------
@@ -417,5 +554,11 @@ def mechanical_rpm(omega: float, pole_pairs: float) -> float:
 
 
 def default_drive() -> DriveConfig:
-    """The test system (docs/model.md, 'The test system') with the circle limit |u| <= 100 V."""
+    """The test system (docs/model.md, 'The test system') with the circle limit |u| <= 100 V.
+
+    Returns
+    -------
+    DriveConfig
+        ``DriveConfig()``.
+    """
     return DriveConfig()
