@@ -32,7 +32,7 @@ def _pmsm(*args: str) -> subprocess.CompletedProcess:
 def test_every_study_file_runs_and_its_report_replays(tmp_path, path):
     out = tmp_path / "store"
     if path.stem == "robustness":  # module docstring
-        text = re.sub(r'(?m)^controllers = \[.*\]$', 'controllers = ["pi"]', path.read_text())
+        text = re.sub(r"(?m)^controllers = \[.*\]$", 'controllers = ["pi"]', path.read_text())
         assert 'controllers = ["pi"]' in text
         path = tmp_path / path.name
         path.write_text(text)

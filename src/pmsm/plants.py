@@ -228,9 +228,7 @@ EULER_AB = Plant(
     make_params,
     block_step=euler_ab_block_step,
 )
-SALIENT_DQ = Plant(
-    "salient-dq", "salient d-q model (Ld, Lq) with N(0, Q) process noise", salient_dq_step, make_params
-)
+SALIENT_DQ = Plant("salient-dq", "salient d-q model (Ld, Lq) with N(0, Q) process noise", salient_dq_step, make_params)
 CONTINUOUS = Plant(
     "continuous",
     "the continuous model (1), RK4 with n_sub substeps per sample (voltage and load held), N(0, Q) process noise",

@@ -36,8 +36,7 @@ CONTROLLERS: Registry[Controller] = Registry(
             "pmsm.controllers.pi:ORACLE",
         ),
         "lqg": (
-            "certainty-equivalent receding-horizon LQG on the linearisation at the estimate, "
-            "v=0.0001 h=10",
+            "certainty-equivalent receding-horizon LQG on the linearisation at the estimate, v=0.0001 h=10",
             "pmsm.controllers.lqg:LQG",
         ),
         "cautious": (

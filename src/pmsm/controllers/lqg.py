@@ -332,8 +332,7 @@ def lqg_step(p: LQParams, ws, xh, Ph, x, ref, t, u) -> None:
 
 LQG = Controller(
     "lqg",
-    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate, "
-    f"v={DEFAULT_V:g} h={DEFAULT_H}",
+    f"certainty-equivalent receding-horizon LQG on the linearisation at the estimate, v={DEFAULT_V:g} h={DEFAULT_H}",
     lqg_init,
     lqg_step,
     make_params,
