@@ -47,7 +47,13 @@ class Bound:
     low_open: bool = False
 
     def range_text(self) -> str:
-        """The range as the docs and the messages write it, e.g. ``[0.0001, 1000] ohm``."""
+        """The range as the docs and the messages write it, e.g. ``[0.0001, 1000] ohm``.
+
+        Returns
+        -------
+        str
+            The interval and its unit.
+        """
         unit = f" {self.unit}" if self.unit else ""
         return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]{unit}"
 
@@ -174,7 +180,13 @@ def check_diagonal(matrix: Sequence[Sequence[float]], keys: Sequence[str]) -> No
 
 
 def markdown_table() -> str:
-    """:data:`BOUNDS` as the Markdown table of docs/bounds.md (a test keeps the two equal)."""
+    """:data:`BOUNDS` as the Markdown table of docs/bounds.md (a test keeps the two equal).
+
+    Returns
+    -------
+    str
+        The table, one line per key.
+    """
     lines = ["| key | range | why |", "|---|---|---|"]
     for key, b in BOUNDS.items():
         whole = " (whole numbers)" if b.integer else ""

@@ -152,6 +152,18 @@ def kernel(fn=None, **options):
     """``numba.njit`` with the project's settings (cached, numpy error model, safe fast-math).
 
     A closure is cached only where it has a stable identity (module docstring); ``cache=False`` is respected.
+
+    Parameters
+    ----------
+    fn : callable, optional
+        The function to compile; without it, a decorator that takes it (``@kernel(inline="always")``).
+    **options
+        Further ``numba.njit`` options, over the project's.
+
+    Returns
+    -------
+    numba dispatcher or callable
+        The compiled kernel, or the decorator.
     """
 
     def build(f):
@@ -172,5 +184,16 @@ def kernel(fn=None, **options):
 
 
 def inline_kernel(fn):
-    """:func:`kernel`, inlined into its callers at numba-IR level (tiny helpers in hot loops)."""
+    """:func:`kernel`, inlined into its callers at numba-IR level (tiny helpers in hot loops).
+
+    Parameters
+    ----------
+    fn : callable
+        The function to compile.
+
+    Returns
+    -------
+    numba dispatcher
+        The kernel.
+    """
     return kernel(fn, inline="always")

@@ -34,6 +34,20 @@ def view2(ws: np.ndarray, start: int, n: int, m: int) -> np.ndarray:
     numba's ``reshape`` calls a C helper that costs about 20 ns, as much as 30 multiply-adds: a controller
     that carves its work array into seven matrices per step paid for it. The view is ``as_strided``, free; the
     caller's layout constants guarantee the range lies in ``ws`` (as they do for the slice).
+
+    Parameters
+    ----------
+    ws : ndarray
+        The 1-D work array.
+    start : int
+        Offset of the matrix's first entry in ``ws``.
+    n, m : int
+        Rows and columns.
+
+    Returns
+    -------
+    ndarray
+        A view of ``ws``, shape (n, m).
     """
     size = ws.itemsize
     return as_strided(ws[start:], shape=(n, m), strides=(m * size, size))
@@ -41,16 +55,40 @@ def view2(ws: np.ndarray, start: int, n: int, m: int) -> np.ndarray:
 
 @inline_kernel
 def view3(ws: np.ndarray, start: int, k: int, n: int, m: int) -> np.ndarray:
-    """``ws[start : start + k n m]`` as a (k, n, m) row-major array (:func:`view2`)."""
+    """``ws[start : start + k n m]`` as a (k, n, m) row-major array (:func:`view2`).
+
+    Parameters
+    ----------
+    ws : ndarray
+        The 1-D work array.
+    start : int
+        Offset of the first entry in ``ws``.
+    k, n, m : int
+        The shape.
+
+    Returns
+    -------
+    ndarray
+        A view of ``ws``, shape (k, n, m).
+    """
     size = ws.itemsize
     return as_strided(ws[start:], shape=(k, n, m), strides=(n * m * size, m * size, size))
 
 
 @inline_kernel
 def sandwich_add4(A: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
-    """``out = A P A' + Q`` for 4x4 ``A``, ``P``, ``Q`` (fixed size, so the loops unroll); ``tmp`` is 4x4 scratch.
+    """``out = A P A' + Q`` for 4x4 ``A``, ``P``, ``Q`` (fixed size, so the loops unroll).
 
     ``out`` may alias ``P``: ``P`` is only read before ``out`` is written.
+
+    Parameters
+    ----------
+    A, P, Q : ndarray
+        4x4 matrices; ``Q`` symmetric.
+    tmp : ndarray
+        4x4 scratch.
+    out : ndarray
+        4x4 output, written symmetric.
     """
     for i in range(4):
         for j in range(4):
@@ -69,6 +107,13 @@ def sandwich_add4(A: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, 
 
 @inline_kernel
 def symmetrize(P: np.ndarray) -> None:
+    """Replace ``P`` by ``(P + P') / 2`` in place, so rounding cannot make a covariance asymmetric.
+
+    Parameters
+    ----------
+    P : ndarray
+        A square matrix, shape (n, n).
+    """
     n = P.shape[0]
     for i in range(n):
         for j in range(i + 1, n):
@@ -79,7 +124,18 @@ def symmetrize(P: np.ndarray) -> None:
 
 @inline_kernel
 def inv2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, float, float]:
-    """Inverse of ``[[a, b], [c, d]]`` and its determinant."""
+    """Inverse of ``[[a, b], [c, d]]`` and its determinant.
+
+    Parameters
+    ----------
+    a, b, c, d : float
+        The matrix's entries, row by row.
+
+    Returns
+    -------
+    tuple of float
+        The inverse's entries row by row, then the determinant (inf/NaN where it is 0: numpy error model).
+    """
     det = a * d - b * c
     r = 1.0 / det
     return d * r, -b * r, -c * r, a * r, det
@@ -91,7 +147,24 @@ def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: 
 
     Square-root-free Cholesky ``P = L D L'`` (unit lower ``L``; ``D`` kept on L's diagonal), then
     ``e' P^-1 e = sum_i w_i^2 / D_i`` with ``L w = e``. Inlined, so a constant ``start`` unrolls the loops.
-    ``L`` (n x n) and ``w`` (n,) are scratch.
+
+    Parameters
+    ----------
+    P : ndarray
+        Symmetric matrix, shape (n, n).
+    e : ndarray
+        Vector, shape (n,).
+    start : int
+        First index of the block.
+    L : ndarray
+        Scratch, shape (n, n).
+    w : ndarray
+        Scratch, shape (n,).
+
+    Returns
+    -------
+    float
+        The quadratic form, or NaN.
     """
     n = P.shape[0]
     ok = True
@@ -123,6 +196,13 @@ def psd_sqrt_into(S: np.ndarray, F: np.ndarray) -> None:
 
     A pivot at or below ``1e-13`` times the largest diagonal entry is taken as zero and its column of ``F``
     zeroed: in a PSD matrix a zero pivot has a zero column below it, so nothing but rounding is dropped.
+
+    Parameters
+    ----------
+    S : ndarray
+        Symmetric PSD matrix, shape (n, n).
+    F : ndarray
+        Output, shape (n, n).
     """
     n = S.shape[0]
     scale = 0.0
@@ -150,7 +230,17 @@ def psd_sqrt_into(S: np.ndarray, F: np.ndarray) -> None:
 
 @inline_kernel
 def lower_solve_into(L: np.ndarray, B: np.ndarray, X: np.ndarray) -> None:
-    """``X = L^-1 B`` for a lower-triangular ``L`` with a nonzero diagonal (forward substitution by columns)."""
+    """``X = L^-1 B`` for a lower-triangular ``L`` with a nonzero diagonal (forward substitution by columns).
+
+    Parameters
+    ----------
+    L : ndarray
+        Lower triangular, shape (n, n).
+    B : ndarray
+        Right-hand sides, shape (n, k).
+    X : ndarray
+        Output, shape (n, k); may not alias ``B``.
+    """
     n = L.shape[0]
     for c in range(B.shape[1]):
         for i in range(n):
@@ -170,6 +260,13 @@ def tria_lower(M: np.ndarray, m: int, k: int) -> None:
     rounding error relative to ``||M||``, which is what makes the square-root filters' updates stable. The
     sign of each reflection is the one that avoids cancellation; a column is then negated so that the
     diagonal is >= 0 (``L`` is then the Cholesky factor of ``M M'`` when that is definite).
+
+    Parameters
+    ----------
+    M : ndarray
+        The matrix, at least (m, k), overwritten.
+    m, k : int
+        Rows and columns of the block triangularised.
     """
     for i in range(m):
         x0 = M[i, i]
@@ -199,7 +296,15 @@ def tria_lower(M: np.ndarray, m: int, k: int) -> None:
 
 @inline_kernel
 def lower_gram(S: np.ndarray, P: np.ndarray) -> None:
-    """``P = S S'`` for lower-triangular ``S`` (n x n): symmetric and PSD up to rounding by construction."""
+    """``P = S S'`` for lower-triangular ``S`` (n x n): symmetric and PSD up to rounding by construction.
+
+    Parameters
+    ----------
+    S : ndarray
+        Lower triangular, shape (n, n).
+    P : ndarray
+        Output, shape (n, n).
+    """
     n = S.shape[0]
     for i in range(n):
         for j in range(i + 1):

@@ -26,19 +26,58 @@ T = TypeVar("T")
 
 
 def close_names(name: str, choices: list[str] | tuple[str, ...], n: int = 2) -> list[str]:
-    """The names in ``choices`` close to ``name`` (typos: a dropped, doubled or swapped character)."""
+    """The names in ``choices`` close to ``name`` (typos: a dropped, doubled or swapped character).
+
+    Parameters
+    ----------
+    name : str
+        The name given.
+    choices : list or tuple of str
+        The known names.
+    n : int
+        At most this many.
+
+    Returns
+    -------
+    list of str
+        The close names, closest first; empty where none is close.
+    """
     return difflib.get_close_matches(name, list(choices), n=n, cutoff=0.75)
 
 
 def unknown_name(what: str, name: str, choices: list[str] | tuple[str, ...]) -> str:
-    """The one-line message for an unknown name, with close names first when there are any."""
+    """The one-line message for an unknown name, with close names first when there are any.
+
+    Parameters
+    ----------
+    what : str
+        What kind of name it is (``estimator``, ``scenario``).
+    name : str
+        The name given.
+    choices : list or tuple of str
+        The known names, listed in the message.
+
+    Returns
+    -------
+    str
+        The message.
+    """
     near = close_names(name, choices)
     hint = f"did you mean {' or '.join(repr(c) for c in near)}? " if near else ""
     return f"unknown {what} {name!r}; {hint}choose from {', '.join(choices)}"
 
 
 class Registry(Mapping[str, T], Generic[T]):
-    """Name -> plug-in record, each imported on first access (see the module docstring)."""
+    """Name -> plug-in record, each imported on first access (see the module docstring).
+
+    Parameters
+    ----------
+    what : str
+        What the records are (``estimator``), for the messages.
+    entries : dict
+        ``name -> (description, target)``: the target is ``"module:attribute"`` or a function that builds
+        the record.
+    """
 
     def __init__(self, what: str, entries: dict[str, tuple[str, str | Callable[[], T]]]) -> None:
         self.what = what
@@ -46,10 +85,28 @@ class Registry(Mapping[str, T], Generic[T]):
         self._loaded: dict[str, T] = {}
 
     def description(self, name: str) -> str:
+        """The one-line description of ``name``, importing nothing.
+
+        Parameters
+        ----------
+        name : str
+            A registered name (``KeyError`` otherwise).
+
+        Returns
+        -------
+        str
+            The description.
+        """
         return self._entries[name][0]
 
     def descriptions(self) -> dict[str, str]:
-        """Every name with its description, importing nothing."""
+        """Every name with its description, importing nothing.
+
+        Returns
+        -------
+        dict of str to str
+            ``name -> description``, in registration order.
+        """
         return {name: desc for name, (desc, _) in self._entries.items()}
 
     def __getitem__(self, name: str) -> T:
@@ -74,7 +131,18 @@ class Registry(Mapping[str, T], Generic[T]):
         return len(self._entries)
 
     def pick(self, name: str) -> T:
-        """The plug-in called ``name``; ``ValueError`` naming close names and the choices otherwise."""
+        """The plug-in called ``name``; ``ValueError`` naming close names and the choices otherwise.
+
+        Parameters
+        ----------
+        name : str
+            The name a user gave.
+
+        Returns
+        -------
+        object
+            The plug-in record, its module imported on first use.
+        """
         if name not in self._entries:
             raise ValueError(unknown_name(self.what, name, tuple(self._entries)))
         return self[name]

@@ -42,7 +42,22 @@ def _mix64(z: np.uint64) -> np.uint64:
 
 @kernel
 def stream_key(seed: int, run: int, stream: int) -> np.uint64:
-    """The starting state of stream ``stream`` of run ``run`` under ``seed``."""
+    """The starting state of stream ``stream`` of run ``run`` under ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        The study's seed.
+    run : int
+        The Monte Carlo run's index.
+    stream : int
+        Which stream of the run (:data:`PLANT`, :data:`ESTIMATOR`).
+
+    Returns
+    -------
+    numpy.uint64
+        The SplitMix64 state the stream starts from.
+    """
     k = _mix64(np.uint64(seed) + _GAMMA)
     k = _mix64(k ^ (np.uint64(run) * _M1 + _GAMMA))
     return _mix64(k ^ (np.uint64(stream) * _M2 + _GAMMA))
@@ -50,7 +65,22 @@ def stream_key(seed: int, run: int, stream: int) -> np.uint64:
 
 @kernel
 def new_stream(seed: int, run: int, stream: int) -> np.ndarray:
-    """A fresh stream state for run ``run``."""
+    """A fresh stream state for run ``run``.
+
+    Parameters
+    ----------
+    seed : int
+        The study's seed.
+    run : int
+        The Monte Carlo run's index.
+    stream : int
+        Which stream of the run (:data:`PLANT`, :data:`ESTIMATOR`).
+
+    Returns
+    -------
+    ndarray
+        The stream, a 1-slot ``uint64`` array for :func:`uniform`, :func:`normal` and :func:`normals`.
+    """
     st = np.empty(1, dtype=np.uint64)
     st[0] = stream_key(seed, run, stream)
     return st
@@ -58,7 +88,18 @@ def new_stream(seed: int, run: int, stream: int) -> np.ndarray:
 
 @inline_kernel
 def uniform(st: np.ndarray) -> float:
-    """A uniform draw on [0, 1) with 53 random bits."""
+    """A uniform draw on [0, 1) with 53 random bits.
+
+    Parameters
+    ----------
+    st : ndarray
+        The stream: a 1-slot ``uint64`` array holding the generator state, advanced in place.
+
+    Returns
+    -------
+    float
+        The draw.
+    """
     st[0] = st[0] + _GAMMA
     return float(_mix64(st[0]) >> _S11) * _TWO_M53
 
@@ -76,7 +117,15 @@ def _polar_pair(st: np.ndarray) -> tuple[float, float]:
 
 @kernel
 def normals(st: np.ndarray, out: np.ndarray) -> None:
-    """Fill ``out`` (1-D) with independent standard normals, drawn in pairs."""
+    """Fill ``out`` (1-D) with independent standard normals, drawn in pairs.
+
+    Parameters
+    ----------
+    st : ndarray
+        The stream: a 1-slot ``uint64`` array holding the generator state, advanced in place.
+    out : ndarray
+        Filled in place, shape (n,).
+    """
     n = out.shape[0]
     k = 0
     while k + 1 < n:
@@ -91,6 +140,17 @@ def normals(st: np.ndarray, out: np.ndarray) -> None:
 
 @kernel
 def normal(st: np.ndarray) -> float:
-    """One standard normal (the pair's second value is discarded)."""
+    """One standard normal (the pair's second value is discarded).
+
+    Parameters
+    ----------
+    st : ndarray
+        The stream: a 1-slot ``uint64`` array holding the generator state, advanced in place.
+
+    Returns
+    -------
+    float
+        The draw.
+    """
     z1, _ = _polar_pair(st)
     return z1

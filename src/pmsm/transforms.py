@@ -17,7 +17,18 @@ __all__ = ["clarke", "inv_clarke", "inv_park", "park", "wrap_angle"]
 
 @inline_kernel
 def wrap_angle(theta: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
+    """Wrap an angle to (-pi, pi].
+
+    Parameters
+    ----------
+    theta : float
+        Electrical angle [rad].
+
+    Returns
+    -------
+    float
+        The same angle [rad] in (-pi, pi]; exact (``fmod``), so a wrapped angle error is not biased.
+    """
     if -math.pi < theta <= math.pi:
         return theta
     r = np.fmod(theta, 2.0 * math.pi)  # exact; math.fmod is not available in numba
@@ -30,7 +41,20 @@ def wrap_angle(theta: float) -> float:
 
 @inline_kernel
 def park(x_alpha: float, x_beta: float, theta: float) -> tuple[float, float]:
-    """alpha-beta -> d-q at electrical angle ``theta``."""
+    """alpha-beta -> d-q at electrical angle ``theta``.
+
+    Parameters
+    ----------
+    x_alpha, x_beta : float
+        A stator-frame quantity (a current [A] or a voltage [V]).
+    theta : float
+        Electrical angle [rad].
+
+    Returns
+    -------
+    tuple of float
+        ``(x_d, x_q)`` in the rotor frame, in the unit of the input.
+    """
     c = math.cos(theta)
     s = math.sin(theta)
     return c * x_alpha + s * x_beta, -s * x_alpha + c * x_beta
@@ -38,14 +62,38 @@ def park(x_alpha: float, x_beta: float, theta: float) -> tuple[float, float]:
 
 @inline_kernel
 def inv_park(x_d: float, x_q: float, theta: float) -> tuple[float, float]:
-    """d-q -> alpha-beta at electrical angle ``theta``."""
+    """d-q -> alpha-beta at electrical angle ``theta``.
+
+    Parameters
+    ----------
+    x_d, x_q : float
+        A rotor-frame quantity (a current [A] or a voltage [V]).
+    theta : float
+        Electrical angle [rad].
+
+    Returns
+    -------
+    tuple of float
+        ``(x_alpha, x_beta)`` in the stator frame, in the unit of the input.
+    """
     c = math.cos(theta)
     s = math.sin(theta)
     return c * x_d - s * x_q, s * x_d + c * x_q
 
 
 def clarke(x_abc: np.ndarray) -> np.ndarray:
-    """Phase quantities ``[..., 3]`` -> ``[..., 2]`` alpha-beta (amplitude invariant)."""
+    """Phase quantities ``[..., 3]`` -> ``[..., 2]`` alpha-beta (amplitude invariant).
+
+    Parameters
+    ----------
+    x_abc : array_like
+        Phase currents [A] or voltages [V], the phases on the last axis.
+
+    Returns
+    -------
+    ndarray
+        ``[alpha, beta]`` on the last axis, in the unit of the input.
+    """
     x = np.asarray(x_abc, dtype=float)
     alpha = (2.0 * x[..., 0] - x[..., 1] - x[..., 2]) / 3.0
     beta = (x[..., 1] - x[..., 2]) / math.sqrt(3.0)
@@ -53,7 +101,18 @@ def clarke(x_abc: np.ndarray) -> np.ndarray:
 
 
 def inv_clarke(x_ab: np.ndarray) -> np.ndarray:
-    """alpha-beta ``[..., 2]`` -> balanced phase quantities ``[..., 3]``."""
+    """alpha-beta ``[..., 2]`` -> balanced phase quantities ``[..., 3]``.
+
+    Parameters
+    ----------
+    x_ab : array_like
+        alpha-beta currents [A] or voltages [V] on the last axis.
+
+    Returns
+    -------
+    ndarray
+        ``[a, b, c]`` on the last axis, in the unit of the input.
+    """
     x = np.asarray(x_ab, dtype=float)
     a = x[..., 0]
     b = -0.5 * x[..., 0] + 0.5 * math.sqrt(3.0) * x[..., 1]
