@@ -86,6 +86,16 @@ DEFAULT_H = 10
 
 
 class CautiousParams(NamedTuple):
+    """Parameters of the cautious controller (module docstring).
+
+    Attributes
+    ----------
+    lq : LQParams
+        The d-q LQ problem (weights, horizon) it extends.
+    B : ndarray
+        Input matrix of the 7-state problem [A/V], shape (7, 2): the LQ one, zero on the accumulators.
+    """
+
     lq: LQParams
     B: np.ndarray  # (7, 2)
 
@@ -124,8 +134,21 @@ CAUTIOUS_WORK = _G0.stop
 
 @kernel
 def angle_nodes(P: float) -> tuple[float, float, float]:
-    """Spread ``s``, side weight ``w_1`` and linear offset ``lambda`` of the 3-point rule for ``N(0, P)`` on the
-    circle: ``w_0 + 2 w_1 cos s = exp(-P/2)``, ``w_0 + 2 w_1 cos 2s = exp(-2P)``, ``w_0 = 1 - 2 w_1``."""
+    """The 3-point rule for ``N(0, P)`` on the circle (module docstring, 'Sigma points').
+
+    ``w_0 + 2 w_1 cos s = exp(-P/2)``, ``w_0 + 2 w_1 cos 2s = exp(-2P)``, ``w_0 = 1 - 2 w_1``: the rule averages
+    the trigonometric moments of the angle error exactly, where the textbook points alias for a large ``P``.
+
+    Parameters
+    ----------
+    P : float
+        Variance of the angle [rad^2].
+
+    Returns
+    -------
+    tuple of float
+        Spread ``s`` [rad], side weight ``w_1`` [-] and linear offset ``lambda`` [rad].
+    """
     if not P > 0.0:
         return 0.0, 1.0 / 6.0, 0.0
     one_m1 = -math.expm1(-0.5 * P)

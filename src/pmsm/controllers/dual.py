@@ -71,6 +71,20 @@ DEFAULT_LAM = 100.0  # tuned on seeds >= 1000 (docs/controllers.md)
 
 
 class DualParams(NamedTuple):
+    """Parameters of the dual controller (module docstring).
+
+    Attributes
+    ----------
+    lq : LQParams
+        The certainty-equivalent LQ problem.
+    lam : float
+        Dual weight [-] (loss units per (rad/s)^2 of predicted speed variance).
+    Q : ndarray
+        Process noise of model (4), shape (4, 4) [A^2, A^2, (rad/s)^2, rad^2 on the diagonal].
+    R : ndarray
+        Sensor noise, shape (2, 2) [A^2].
+    """
+
     lq: LQParams
     lam: float
     Q: np.ndarray  # (4, 4) process noise of model (4)
@@ -145,8 +159,30 @@ def speed_variance_terms(co: Coeffs, Q, R, xh, Ph, s: float, c: float) -> tuple[
 
 @kernel
 def dual_correction(p: DualParams, ws, xh, Ph, ud: float, uq: float, c: float, s: float) -> tuple[float, float]:
-    """Minimise ``J`` of the module docstring around the CE input ``(ud, uq)`` (frame of ``theta_hat``, whose
-    cosine and sine are ``c, s``)."""
+    """Minimise ``J`` of the module docstring around the CE input ``(ud, uq)``.
+
+    Closed form (Sherman-Morrison), since ``J`` is quadratic in ``u``.
+
+    Parameters
+    ----------
+    p : DualParams
+        The controller's parameters.
+    ws : ndarray
+        The work array, holding ``G_0`` where :func:`pmsm.controllers.lqg.ce_action` left it.
+    xh : ndarray
+        The estimate ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+    Ph : ndarray
+        Its covariance, shape (4, 4).
+    ud, uq : float
+        The CE-LQG input [V] in the frame of ``theta_hat``.
+    c, s : float
+        Cosine and sine of ``theta_hat`` [-].
+
+    Returns
+    -------
+    tuple of float
+        The dual input ``(u_d, u_q)`` [V], before the limit.
+    """
     co = p.lq.co
     P1_03, P1_13, P1_23, P1_33 = speed_variance_terms(co, p.Q, p.R, xh, Ph, s, c)
     th1 = xh[3] + co.dt * xh[2]

@@ -19,7 +19,20 @@ __all__ = ["hyperstate"]
 
 
 def hyperstate(inner: Controller, keep_p34: bool) -> Controller:
-    """``inner`` fed the hyper-state covariance; a new plug-in named ``<inner>-h`` or ``<inner>-h34``."""
+    """``inner`` fed the hyper-state covariance; a new plug-in named ``<inner>-h`` or ``<inner>-h34``.
+
+    Parameters
+    ----------
+    inner : Controller
+        The controller to wrap.
+    keep_p34 : bool
+        Keep the omega-theta covariance ``P34`` as well as the variances ``P33``, ``P44``.
+
+    Returns
+    -------
+    Controller
+        The wrapped plug-in, its work array 16 entries longer (the reduced covariance).
+    """
     inner_init = inner.init
     inner_step = inner.step
     p34 = bool(keep_p34)

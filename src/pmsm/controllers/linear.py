@@ -38,6 +38,26 @@ DEFAULT_WEIGHTS = Path(__file__).with_name("linear_policy.json")
 
 
 class LinearParams(NamedTuple):
+    """Parameters of the linear policy (module docstring), read from its file by :func:`make_params`.
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    W : ndarray
+        Weights, shape (2, K).
+    b : ndarray
+        Offsets, shape (2,).
+    belief : bool
+        Observe the belief (else the truth).
+    n_preview : int
+        Samples of the request's preview in the observation.
+    scale : float
+        The d-q voltage [V] of an action of 1.
+    lo, hi : ndarray
+        The observation's bounds, shape (K,), for its normalisation.
+    """
+
     co: Coeffs
     W: np.ndarray  # (2, K)
     b: np.ndarray  # (2,)
@@ -83,6 +103,11 @@ def save_policy(
 def load_policy(path: str | Path) -> dict[str, Any]:
     """Read and check a linear policy's file; ``ValueError`` with one line naming the file and the problem.
 
+    Parameters
+    ----------
+    path : str or Path
+        The policy file, as :func:`save_policy` wrote it.
+
     Returns
     -------
     dict
@@ -121,7 +146,20 @@ def load_policy(path: str | Path) -> dict[str, Any]:
 
 
 def make_params(config: DriveConfig, weights: str | Path | None = None) -> LinearParams:
-    """The controller's parameters from the policy file ``weights`` (None: :data:`DEFAULT_WEIGHTS`)."""
+    """The controller's parameters from the policy file ``weights`` (None: :data:`DEFAULT_WEIGHTS`).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The drive.
+    weights : str or Path, optional
+        The policy file (:func:`save_policy`).
+
+    Returns
+    -------
+    LinearParams
+        The parameters.
+    """
     pol = load_policy(DEFAULT_WEIGHTS if weights is None else weights)
     observe, preview = pol["observe"], pol["preview"]
     lo, hi = observation_bounds(observe, preview)
@@ -132,7 +170,21 @@ def make_params(config: DriveConfig, weights: str | Path | None = None) -> Linea
 
 @kernel
 def linear_action(W, b, f, a) -> None:
-    """``a = clip(b + W f, -1, 1)``: the policy on the observation ``f``, summed in index order."""
+    """``a = clip(b + W f, -1, 1)``: the policy on the observation ``f``, summed in index order.
+
+    The same order as the environment's step, so the controller and the environment agree bit for bit.
+
+    Parameters
+    ----------
+    W : ndarray
+        Weights, shape (2, K).
+    b : ndarray
+        Offsets, shape (2,).
+    f : ndarray
+        The observation, shape (K,).
+    a : ndarray
+        Output, the action in [-1, 1], shape (2,).
+    """
     for j in range(2):
         v = b[j]
         for k in range(f.shape[0]):

@@ -86,6 +86,24 @@ DEFAULT_H = 10
 
 
 class LQParams(NamedTuple):
+    """Parameters of the d-q LQ problem (module docstring), built by :func:`lq_params`.
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    v : float
+        Input weight [(rad/s)^2/V^2]: ``Upsilon = v I`` against the squared speed error.
+    h : int
+        Horizon [samples].
+    B : ndarray
+        Input matrix of the augmented d-q model [A/V], shape (5, 2).
+    Xi : ndarray
+        State weight, shape (5, 5): 1 on the speed-error entry.
+    Upsilon : ndarray
+        Input weight ``v I`` [(rad/s)^2/V^2], shape (2, 2).
+    """
+
     co: Coeffs
     v: float  # Upsilon = v I
     h: int  # horizon in samples
@@ -99,6 +117,18 @@ def _number(x: object) -> bool:
 
 
 def check_v(v: object) -> float:
+    """``v`` as a float, or a one-line ``ValueError``: the input weight must be finite and > 0.
+
+    Parameters
+    ----------
+    v : object
+        The value given (a controller option).
+
+    Returns
+    -------
+    float
+        ``v`` [(rad/s)^2/V^2].
+    """
     if not _number(v) or v <= 0:
         raise ValueError(f"v (input weight, Upsilon = v I) must be a finite number > 0, got {v!r}")
     return float(v)
@@ -111,19 +141,58 @@ H_MAX = 1000
 
 
 def check_h(h: object) -> int:
+    """``h`` as an int, or a one-line ``ValueError``: the horizon must be a whole number in 1 .. :data:`H_MAX`.
+
+    Parameters
+    ----------
+    h : object
+        The value given (a controller option).
+
+    Returns
+    -------
+    int
+        ``h`` [samples].
+    """
     if not _number(h) or h != int(h) or not 1 <= h <= H_MAX:
         raise ValueError(f"h (horizon in samples) must be an integer from 1 to {H_MAX}, got {h!r}")
     return int(h)
 
 
 def check_lam(lam: object) -> float:
+    """``lam`` as a float, or a one-line ``ValueError``: the dual weight must be finite and >= 0.
+
+    Parameters
+    ----------
+    lam : object
+        The value given (a controller option).
+
+    Returns
+    -------
+    float
+        ``lam`` [-] (loss units per (rad/s)^2 of predicted speed variance).
+    """
     if not _number(lam) or lam < 0:
         raise ValueError(f"lam (dual weight) must be a finite number >= 0, got {lam!r}")
     return float(lam)
 
 
 def lq_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> LQParams:
-    """Validated parameters of the d-q LQ problem (``v > 0``, integer ``h >= 1``)."""
+    """Validated parameters of the d-q LQ problem (``v > 0``, integer ``h >= 1``).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The drive.
+    v : float
+        Input weight [(rad/s)^2/V^2] (``Upsilon = v I``).
+    h : int
+        Horizon [samples].
+
+    Returns
+    -------
+    LQParams
+        The problem's matrices.
+    """
     v = check_v(v)
     h = check_h(h)
     co = coeffs(config)
@@ -158,25 +227,84 @@ LQ_WORK = _G0.stop  # a controller's work array ends with the h x 5 affine colum
 
 
 def lq_work_size(p: LQParams) -> int:
+    """Length of the work array of the CE-LQG controller: the fixed layout plus a varying preview's columns.
+
+    Parameters
+    ----------
+    p : LQParams
+        The controller's parameters.
+
+    Returns
+    -------
+    int
+        Number of float entries.
+    """
     return LQ_WORK + p.h * N_Z
 
 
 @inline_kernel
 def preview_offset(ws, h: int, n: int) -> int:
-    """Where the ``(h, n)`` affine columns of a varying preview start: the last ``h n`` entries of the work."""
+    """Where the ``(h, n)`` affine columns of a varying preview start: the last ``h n`` entries of the work.
+
+    Parameters
+    ----------
+    ws : ndarray
+        The controller's work array.
+    h : int
+        Horizon [samples].
+    n : int
+        States of the LQ problem.
+
+    Returns
+    -------
+    int
+        The offset in ``ws``.
+    """
     return ws.shape[0] - h * n
 
 
 @inline_kernel
 def preview_work(ws, h: int, n: int):
-    """The ``(h, n)`` affine columns of a varying preview, as a view (:func:`preview_offset`)."""
+    """The ``(h, n)`` affine columns of a varying preview, as a view (:func:`preview_offset`).
+
+    Parameters
+    ----------
+    ws : ndarray
+        The controller's work array.
+    h : int
+        Horizon [samples].
+    n : int
+        States of the LQ problem.
+
+    Returns
+    -------
+    ndarray
+        A view of ``ws``, shape (h, n).
+    """
     o = preview_offset(ws, h, n)
     return view2(ws, o, h, n)
 
 
 @inline_kernel
 def preview_is_constant(ref, t: int, h: int) -> bool:
-    """Whether the request is the same over the preview ``t .. t + h`` (read ``ref[min(k, N)]``)."""
+    """Whether the request is the same over the preview ``t .. t + h`` (read ``ref[min(k, N)]``).
+
+    A constant preview makes the LQ model time-invariant, which skips the per-stage affine columns.
+
+    Parameters
+    ----------
+    ref : ndarray
+        The speed request ``omega_bar_k`` [rad/s] for k = 0..N; read as ``ref[min(k, N)]``.
+    t : int
+        The present sample.
+    h : int
+        Horizon [samples].
+
+    Returns
+    -------
+    bool
+        True where every request of the preview equals ``ref[t]``.
+    """
     n = ref.shape[0]
     r0 = ref[t]
     for k in range(1, h + 1):
@@ -193,6 +321,21 @@ def preview_columns(co: Coeffs, sd_mean: float, cd_mean: float, ref, t: int, h: 
     ``[omega_bar_k b sd, -omega_bar_k b cd, d omega_bar_k - omega_bar_{k+1}, dt omega_bar_k, 1]`` (the
     hypothesis' back-EMF, the speed's step to the next request, the angle's drift); ``sd, cd`` are the
     (mean) sine and cosine of the angle hypothesis. Rows beyond 5 (accumulators) are zero.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    sd_mean, cd_mean : float
+        Mean sine and cosine of the angle error ``delta`` [-].
+    ref : ndarray
+        The speed request ``omega_bar_k`` [rad/s] for k = 0..N; read as ``ref[min(k, N)]``.
+    t : int
+        The present sample.
+    h : int
+        Horizon [samples].
+    aff : ndarray
+        Output, shape (h, n) with n >= 5.
     """
     n = ref.shape[0]
     for k in range(h):
@@ -297,6 +440,24 @@ def ce_action(p: LQParams, ws, xh, ref, t: int) -> tuple[float, float, float, fl
     The request ``ref[t .. t + h]`` is the preview; when it is constant the model is time-invariant,
     otherwise each stage has its own affine column (:func:`preview_columns`). Leaves the model, ``K``,
     ``S_1`` and ``G_0`` in ``ws`` (the dual controller reuses ``G_0``).
+
+    Parameters
+    ----------
+    p : LQParams
+        The controller's parameters.
+    ws : ndarray
+        The controller's work array (:func:`lq_work_size`).
+    xh : ndarray
+        The estimate ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+    ref : ndarray
+        The speed request ``omega_bar_k`` [rad/s] for k = 0..N; read as ``ref[min(k, N)]``.
+    t : int
+        The present sample.
+
+    Returns
+    -------
+    tuple of float
+        ``u_d, u_q`` [V] before the limit, and ``cos, sin`` of ``theta_hat`` [-].
     """
     omega_bar = ref[t]
     c, s, i_d, i_q = frame(xh)

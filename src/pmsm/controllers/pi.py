@@ -28,6 +28,22 @@ __all__ = ["ORACLE", "PI", "PIParams"]
 
 
 class PIParams(NamedTuple):
+    """Parameters of the PI cascade (module docstring).
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients (decoupling, voltage limit).
+    Pi : float
+        Speed-loop proportional gain [A/(rad/s)]: q current requested per speed error.
+    Ii : float
+        Speed-loop integral gain [A/(rad/s)] on the running sum of the speed error, per sample.
+    Pu : float
+        Current-loop proportional gain [V/A].
+    Iu : float
+        Current-loop integral gain [V/A] on the running sum of the current error, per sample.
+    """
+
     co: Coeffs
     Pi: float
     Ii: float
