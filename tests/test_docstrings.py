@@ -54,7 +54,8 @@ NOT_MODULES = {"pmsm.__main__"}
 # Modules whose every float parameter and float field must state a unit (``[-]`` for a pure number).
 STRICT_UNITS = {"pmsm.params", "pmsm.model"}
 
-# Parameter names that always mean one physical quantity, and the unit their description must give.
+# Parameter names that always mean one physical quantity, and the unit their description must give (not ``J``:
+# the estimators call a Jacobian so; the strict modules check the inertia).
 UNITS = {
     "omega": "[rad/s]",
     "omega_ref": "[rad/s]",
@@ -71,7 +72,6 @@ UNITS = {
     "Ld": "[H]",
     "Lq": "[H]",
     "Psi_pm": "[Wb]",
-    "J": "[kg m^2]",
     "horizon_s": "[s]",
 }
 

@@ -44,6 +44,18 @@ __all__ = [
 
 
 class EKFParams(NamedTuple):
+    """Parameters of the 4-state EKF: the model's coefficients and the noise of model (4).
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    Q : ndarray
+        Process noise, shape (4, 4) [A^2, A^2, (rad/s)^2, rad^2 on the diagonal].
+    R : ndarray
+        Sensor noise, shape (2, 2) [A^2].
+    """
+
     co: Coeffs
     Q: np.ndarray  # (4, 4)
     R: np.ndarray  # (2, 2)
@@ -55,7 +67,18 @@ def make_params(config: DriveConfig) -> EKFParams:
 
 @kernel
 def ekf_scratch(n: int):
-    """Scratch arrays of an ``n``-state filter built on these pieces: x- (4,), T (n, n), K (n, 2)."""
+    """Scratch arrays of an ``n``-state filter built on these pieces: x- (4,), T (n, n), K (n, 2).
+
+    Parameters
+    ----------
+    n : int
+        States of the filter.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(x-, T, K)``, uninitialised.
+    """
     return (np.empty(4), np.empty((n, n)), np.empty((n, 2)))
 
 
@@ -74,10 +97,26 @@ def ekf_init(p: EKFParams, x0, P0, y0, xh, Ph, st):
 def jacobian_sc(
     co: Coeffs, i_a: float, i_b: float, w: float, s: float, c: float
 ) -> tuple[float, float, float, float, float, float, float]:
-    """The state-dependent entries of ``A = dg/dx`` (docs/model.md, 'The Euler model (3)';
-    :func:`pmsm.model.jacobian_A_into`) on
-    scalars, ``s, c`` the sine and cosine of the angle: ``(A02, A03, A12, A13, A20, A21, A23)``; the others
-    are ``a``, ``d``, ``dt``, 1 and 0."""
+    """The state-dependent entries of ``A = dg/dx`` on scalars (:func:`pmsm.model.jacobian_A_into`).
+
+    docs/model.md, 'The Euler model (3)'. The other entries are ``a``, ``d``, ``dt``, 1 and 0.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    i_a, i_b : float
+        Currents [A].
+    w : float
+        Electrical speed [rad/s].
+    s, c : float
+        Sine and cosine of the angle [-].
+
+    Returns
+    -------
+    tuple of float
+        ``(A02, A03, A12, A13, A20, A21, A23)``.
+    """
     return (
         co.b * s,
         co.b * w * c,
@@ -91,14 +130,43 @@ def jacobian_sc(
 
 @inline_kernel
 def jacobian_terms(co: Coeffs, x) -> tuple[float, float, float, float, float, float, float]:
-    """:func:`jacobian_sc` at the state ``x``."""
+    """:func:`jacobian_sc` at the state ``x``.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    x : ndarray
+        The state ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+
+    Returns
+    -------
+    tuple of float
+        ``(A02, A03, A12, A13, A20, A21, A23)``.
+    """
     return jacobian_sc(co, x[0], x[1], x[2], math.sin(x[3]), math.cos(x[3]))
 
 
 @inline_kernel
 def apply_A(co: Coeffs, J, v0: float, v1: float, v2: float, v3: float) -> tuple[float, float, float, float]:
-    """``A v`` with A's sparsity (rows ``[a, 0, A02, A03]``, ``[0, a, A12, A13]``, ``[A20, A21, d, A23]``,
-    ``[0, 0, dt, 1]``; ``J`` from :func:`jacobian_terms`)."""
+    """``A v`` with A's sparsity.
+
+    Rows ``[a, 0, A02, A03]``, ``[0, a, A12, A13]``, ``[A20, A21, d, A23]``, ``[0, 0, dt, 1]``.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    J : tuple of float
+        The state-dependent entries (:func:`jacobian_terms`).
+    v0, v1, v2, v3 : float
+        The vector.
+
+    Returns
+    -------
+    tuple of float
+        ``A v``.
+    """
     A02, A03, A12, A13, A20, A21, A23 = J
     return (
         co.a * v0 + A02 * v2 + A03 * v3,
@@ -110,12 +178,29 @@ def apply_A(co: Coeffs, J, v0: float, v1: float, v2: float, v3: float) -> tuple[
 
 @inline_kernel
 def predict4(p, J, xh, Ph, ws, u, T_L: float) -> None:
-    """Time update of the 4-state part in place: ``xh[:4] <- g(xh, u, T_L)``, ``Ph[:4, :4] <- A Ph A' + Q``,
-    with ``J`` = :func:`jacobian_terms` at the old ``xh``. ``xh`` and ``Ph`` may be longer (a filter that
-    appends states after the angle): only their 4-state part is predicted (the whole of ``Ph`` is symmetrised).
+    """Time update of the 4-state part in place: ``xh[:4] <- g(xh, u, T_L)``, ``Ph[:4, :4] <- A Ph A' + Q``.
 
+    ``J`` is :func:`jacobian_terms` at the old ``xh``. ``xh`` and ``Ph`` may be longer (a filter that
+    appends states after the angle): only their 4-state part is predicted (the whole of ``Ph`` is symmetrised).
     The product uses A's sparsity (:func:`apply_A`): 96 multiply-adds instead of 128, and a shorter
     dependency chain, which is what bounds a single trajectory's speed.
+
+    Parameters
+    ----------
+    p : EKFParams
+        Anything with the fields ``co`` and ``Q``.
+    J : tuple of float
+        :func:`jacobian_terms` at the old estimate.
+    xh : ndarray
+        The estimate, shape (n,) with n >= 4, updated in place.
+    Ph : ndarray
+        Its covariance, shape (n, n), updated in place.
+    ws : tuple
+        Scratch (:func:`ekf_scratch`).
+    u : ndarray
+        The input ``u_t = [u_alpha, u_beta]`` [V].
+    T_L : float
+        The load torque [N m] the filter assumes.
     """
     xp, T, _ = ws
     g_into(p.co, xh, u[0], u[1], T_L, xp)
@@ -139,7 +224,21 @@ def predict4(p, J, xh, Ph, ws, u, T_L: float) -> None:
 # 250 ns a step on one trajectory and PI + gsf about 595 -> 450 (same arithmetic, every result bit for bit).
 @inline_kernel
 def ekf_predict(p: EKFParams, xh, Ph, ws, u) -> None:
-    """Time update in place: ``xh <- g(xh, u)``, ``Ph <- A Ph A' + Q`` with A at the old ``xh``."""
+    """Time update in place: ``xh <- g(xh, u)``, ``Ph <- A Ph A' + Q`` with A at the old ``xh``.
+
+    Parameters
+    ----------
+    p : EKFParams
+        The filter's parameters.
+    xh : ndarray
+        The estimate ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad], updated in place.
+    Ph : ndarray
+        Its covariance, shape (4, 4), updated in place.
+    ws : tuple
+        Scratch (:func:`ekf_scratch`).
+    u : ndarray
+        The input ``u_t = [u_alpha, u_beta]`` [V].
+    """
     predict4(p, jacobian_terms(p.co, xh), xh, Ph, ws, u, 0.0)
 
 
@@ -151,6 +250,24 @@ def ekf_update(p: EKFParams, xh, Ph, ws, y) -> float:
     index 3 is the angle (wrapped after the update); ``p`` needs ``R``, ``ws`` holds ``T`` (n, n) and
     ``K`` (n, 2) (:func:`ekf_scratch`). Joseph form ``(I - K C) P (I - K C)' + K R K'`` evaluated with
     ``C = [I 0]``: ``T = P - K P[:2, :]``, then ``P = T - T[:, :2] K' + K R K'``.
+
+    Parameters
+    ----------
+    p : EKFParams
+        Anything with the field ``R``, the sensor noise [A^2].
+    xh : ndarray
+        The estimate, shape (n,), updated in place.
+    Ph : ndarray
+        Its covariance, shape (n, n), updated in place.
+    ws : tuple
+        Scratch (:func:`ekf_scratch`).
+    y : ndarray
+        The measured currents ``y_{t+1} = [i_alpha, i_beta]`` [A].
+
+    Returns
+    -------
+    float
+        The normalised innovation squared ``r' S^-1 r`` [-] of the update.
     """
     R = p.R
     _, T, K = ws
@@ -201,9 +318,33 @@ def ekf_block_init(p: EKFParams, x0, P0, Y0, XH, PH, streams):
 
 @inline_kernel
 def predict4_lane(co: Coeffs, Q, J, XH, PH, T, U, b: int, s: float, c: float, T_L: float) -> None:
-    """Run ``b`` of a block: :func:`predict4`'s arithmetic on ``XH[:4, b]``, ``PH[:4, :4, b]`` (``s, c`` the
-    sine and cosine of the old angle, ``J`` :func:`jacobian_sc` there); the whole of ``PH[:, :, b]`` is
-    symmetrised, as :func:`predict4` does."""
+    """Run ``b`` of a block: :func:`predict4`'s arithmetic on ``XH[:4, b]``, ``PH[:4, :4, b]``.
+
+    The whole of ``PH[:, :, b]`` is symmetrised, as :func:`predict4` does.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.params.coeffs`).
+    Q : ndarray
+        Process noise, shape (4, 4).
+    J : tuple of float
+        :func:`jacobian_sc` at the run's old estimate.
+    XH : ndarray
+        The runs' estimates, shape (n, B), updated in place.
+    PH : ndarray
+        Their covariances, shape (n, n, B), updated in place.
+    T : ndarray
+        Scratch, shape (4, 4, B).
+    U : ndarray
+        The runs' inputs [V], shape (2, B).
+    b : int
+        The run.
+    s, c : float
+        Sine and cosine of the run's old angle [-].
+    T_L : float
+        The load torque [N m] the filter assumes.
+    """
     xp = g_sc(co, XH[0, b], XH[1, b], XH[2, b], XH[3, b], s, c, U[0, b], U[1, b], T_L)
     for j in range(4):
         t0, t1, t2, t3 = apply_A(co, J, PH[0, j, b], PH[1, j, b], PH[2, j, b], PH[3, j, b])
@@ -228,7 +369,17 @@ def predict4_lane(co: Coeffs, Q, J, XH, PH, T, U, b: int, s: float, c: float, T_
 
 @inline_kernel
 def sincos_rows(X, row: int, S, C) -> None:
-    """``S, C`` = the sine and cosine of ``X[row, :]`` (the C library's, as the single step calls them)."""
+    """``S, C`` = the sine and cosine of ``X[row, :]`` (the C library's, as the single step calls them).
+
+    Parameters
+    ----------
+    X : ndarray
+        Shape (n, B).
+    row : int
+        The row (3: the angle).
+    S, C : ndarray
+        Outputs, shape (B,).
+    """
     for b in range(X.shape[1]):
         S[b] = math.sin(X[row, b])
         C[b] = math.cos(X[row, b])
@@ -236,7 +387,21 @@ def sincos_rows(X, row: int, S, C) -> None:
 
 @kernel
 def ekf_block_predict(p: EKFParams, XH, PH, W, U) -> None:
-    """Block form of :func:`ekf_predict`, run by run."""
+    """Block form of :func:`ekf_predict`, run by run.
+
+    Parameters
+    ----------
+    p : EKFParams
+        The filter's parameters.
+    XH : ndarray
+        The runs' estimates, shape (4, B), updated in place.
+    PH : ndarray
+        Their covariances, shape (4, 4, B), updated in place.
+    W : tuple
+        The block's scratch (its ``block_init``).
+    U : ndarray
+        The runs' inputs [V], shape (2, B).
+    """
     co = p.co
     S, C, T, _ = W
     sincos_rows(XH, 3, S, C)
@@ -247,12 +412,39 @@ def ekf_block_predict(p: EKFParams, XH, PH, W, U) -> None:
 
 @cache
 def block_update(n: int):
-    """Block form of :func:`ekf_update` for ``n`` states, compiled with ``n`` a constant (the loops unroll):
-    ``(p, XH, PH, W, Y, NIS)``, the same Joseph-form arithmetic run by run; ``W`` holds ``T`` (n, n, B) and
-    ``K`` (n, 2, B) as its last two entries."""
+    """Block form of :func:`ekf_update` for ``n`` states, compiled with ``n`` a constant (the loops unroll).
+
+    Parameters
+    ----------
+    n : int
+        States of the filter.
+
+    Returns
+    -------
+    numba dispatcher
+        ``(p, XH, PH, W, Y, NIS)``, the same Joseph-form arithmetic run by run; ``W`` holds ``T`` (n, n, B) and
+        ``K`` (n, 2, B) as its last two entries.
+    """
 
     @kernel
     def update(p, XH, PH, W, Y, NIS) -> None:
+        """Block form of :func:`ekf_update`, run by run (:func:`block_update`).
+
+        Parameters
+        ----------
+        p : EKFParams
+            Anything with the field ``R``, the sensor noise [A^2].
+        XH : ndarray
+            The runs' estimates, shape (n, B), updated in place.
+        PH : ndarray
+            Their covariances, shape (n, n, B), updated in place.
+        W : tuple
+            The block's scratch, ending with ``T`` (n, n, B) and ``K`` (n, 2, B).
+        Y : ndarray
+            The runs' measured currents [A], shape (2, B).
+        NIS : ndarray
+            Output: each run's normalised innovation squared [-], shape (B,).
+        """
         R = p.R
         T = W[-2]
         K = W[-1]

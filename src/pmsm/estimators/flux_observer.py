@@ -76,6 +76,24 @@ W_XA, W_XB, W_TH, W_OM, W_YA, W_YB, W_PHI = range(7)
 
 
 class FluxObserverParams(NamedTuple):
+    """Parameters of the flux observer and its PLL (module docstring).
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    gamma : float
+        Observer gain [1/(Wb^2 s)]: the radial flux error decays at ``gamma Psi_pm^2``.
+    kp : float
+        PLL proportional gain ``2 zeta omega_n`` [1/s].
+    ki : float
+        PLL integral gain ``omega_n^2`` [1/s^2].
+    var_omega : float
+        The stated speed variance of the belief [(rad/s)^2].
+    var_theta : float
+        The stated angle variance of the belief [rad^2].
+    """
+
     co: Coeffs
     gamma: float
     kp: float  # PLL proportional gain 2 zeta omega_n [1/s]
@@ -99,6 +117,28 @@ def make_params(
     var_omega: float = VAR_OMEGA,
     var_theta: float = VAR_THETA,
 ) -> FluxObserverParams:
+    """Validated parameters of the flux observer (its estimator options).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The drive.
+    gamma : float, optional
+        Observer gain [1/(Wb^2 s)]; default ``30 / Psi_pm^2``. ``gamma Psi_pm^2 dt < 2`` (stability).
+    pll_bandwidth : float
+        The PLL's natural frequency ``omega_n`` [rad/s], at most ``0.5 / dt``.
+    pll_damping : float
+        The PLL's damping ``zeta`` [-].
+    var_omega : float
+        The stated speed variance [(rad/s)^2].
+    var_theta : float
+        The stated angle variance [rad^2].
+
+    Returns
+    -------
+    FluxObserverParams
+        The parameters.
+    """
     co = coeffs(config)
     g = GAMMA_PSI2 / co.Psi_pm**2 if gamma is None else _positive("gamma", gamma)
     if g * co.Psi_pm**2 * co.dt >= 2.0:
@@ -119,7 +159,28 @@ def make_params(
 
 @inline_kernel
 def pll_update(kp: float, ki: float, dt: float, theta: float, omega: float, phi: float) -> tuple[float, float]:
-    """One PLL step towards the measured angle ``phi``: returns the new ``(theta_hat, omega_hat)``."""
+    """One PLL step towards the measured angle ``phi``: returns the new ``(theta_hat, omega_hat)``.
+
+    Parameters
+    ----------
+    kp : float
+        Proportional gain [1/s].
+    ki : float
+        Integral gain [1/s^2].
+    dt : float
+        Sampling period [s].
+    theta : float
+        The PLL's angle [rad].
+    omega : float
+        Its speed [rad/s].
+    phi : float
+        The measured angle [rad].
+
+    Returns
+    -------
+    tuple of float
+        The new angle [rad] and speed [rad/s].
+    """
     pred = theta + dt * omega
     err = wrap_angle(phi - pred)
     return wrap_angle(pred + kp * dt * err), omega + ki * dt * err
@@ -140,7 +201,30 @@ def _publish(p: FluxObserverParams, ws, y, xh, Ph) -> None:
 
 @kernel
 def flux_init(p: FluxObserverParams, x0, P0, y0, xh, Ph, st):
-    """The flux estimate from the prior angle: ``x_hat = Ls y_0 + Psi_pm [cos, sin](theta_0)``; PLL at the prior."""
+    """The flux estimate from the prior angle: ``x_hat = Ls y_0 + Psi_pm [cos, sin](theta_0)``; PLL at the prior.
+
+    Parameters
+    ----------
+    p : FluxObserverParams
+        The observer's parameters.
+    x0 : ndarray
+        Prior mean ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+    P0 : ndarray
+        Prior covariance, shape (4, 4).
+    y0 : ndarray
+        The measured currents at t = 0 [A].
+    xh : ndarray
+        Output: the belief's mean ``x(0|0)``, shape (4,).
+    Ph : ndarray
+        Output: its covariance, shape (4, 4).
+    st : ndarray
+        The run's own random stream (:data:`pmsm.rng.ESTIMATOR`).
+
+    Returns
+    -------
+    ndarray
+        The work: flux estimate, PLL state, last measured currents and angle.
+    """
     co = p.co
     th = wrap_angle(x0[3])
     ws = np.empty(7)
@@ -171,7 +255,28 @@ def _observe_sc(p: FluxObserverParams, xa, xb, ya, yb, u0, u1, y0, y1) -> tuple[
 
 @kernel
 def flux_step(p: FluxObserverParams, xh, Ph, ws, u, y) -> float:
-    """Observer step with ``u_t`` and the stored ``y_t``, angle from ``y_{t+1}``, then the PLL; NIS is NaN."""
+    """Observer step with ``u_t`` and the stored ``y_t``, angle from ``y_{t+1}``, then the PLL.
+
+    Parameters
+    ----------
+    p : FluxObserverParams
+        The observer's parameters.
+    xh : ndarray
+        The estimate ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad], updated in place.
+    Ph : ndarray
+        Its covariance, shape (4, 4), updated in place.
+    ws : tuple
+        The run's work, as the init returned it.
+    u : ndarray
+        The input ``u_t = [u_alpha, u_beta]`` [V].
+    y : ndarray
+        The measured currents ``y_{t+1} = [i_alpha, i_beta]`` [A].
+
+    Returns
+    -------
+    float
+        NaN: the observer has no innovation covariance, hence no NIS.
+    """
     ws[W_XA], ws[W_XB], phi = _observe_sc(p, ws[W_XA], ws[W_XB], ws[W_YA], ws[W_YB], u[0], u[1], y[0], y[1])
     ws[W_PHI] = phi
     ws[W_TH], ws[W_OM] = pll_update(p.kp, p.ki, p.co.dt, ws[W_TH], ws[W_OM], phi)

@@ -100,6 +100,23 @@ PUB_THETA, PUB_ESS, PUB_RESAMPLED, PUB_COUNT = range(4)
 
 
 class MPFParams(NamedTuple):
+    """Parameters of the marginalised particle filter (module docstring).
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    Q : ndarray
+        Process noise in the filter's model, shape (4, 4), state order ``[i_alpha, i_beta, omega, theta]``
+        [A^2, A^2, (rad/s)^2, rad^2 on the diagonal]; ``theta_jitter`` added to the angle's.
+    R : ndarray
+        Sensor noise, shape (2, 2) [A^2].
+    N : int
+        Particles.
+    ess_threshold : float
+        Resample when the effective sample size < ``ess_threshold * N`` [-].
+    """
+
     co: Coeffs
     Q: np.ndarray  # (4, 4) process noise, state order [i_alpha, i_beta, omega, theta]
     R: np.ndarray  # (2, 2)
@@ -118,6 +135,24 @@ def make_params(
     ess_threshold: float = ESS_THRESHOLD,
     theta_jitter: float = THETA_JITTER,
 ) -> MPFParams:
+    """Validated parameters of the particle filter (its estimator options).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The drive.
+    particles : int
+        Number of particles, 1 .. 1,000,000.
+    ess_threshold : float
+        Resampling threshold, a fraction of the particle count in [0, 1] [-].
+    theta_jitter : float
+        Angle variance added per sample to the filter's model [rad^2] (module docstring).
+
+    Returns
+    -------
+    MPFParams
+        The parameters.
+    """
     if isinstance(particles, bool) or not isinstance(particles, int | np.integer) or not 1 <= particles <= 1_000_000:
         raise ValueError(f"particles must be an integer in [1, 1000000], got {particles!r}")
     if not _real(ess_threshold) or not 0.0 <= ess_threshold <= 1.0:
@@ -151,9 +186,21 @@ def _right_solve(c0: float, c1: float, L10: float, r00: float, r11: float) -> tu
 
 @kernel
 def systematic_resample(w, u0: float, anc) -> None:
-    """Systematic resampling (Kitagawa 1996): ``anc[k]`` is the ancestor of slot ``k`` for the points
-    ``(u0 + k) / N``, ``u0`` uniform on [0, 1). Particle ``i`` gets ``floor(N w_i)`` or ``ceil(N w_i)`` copies,
-    ``N w_i`` on average. ``w`` must be normalised; the last particle absorbs the rounding of the sum."""
+    """Systematic resampling (Kitagawa 1996).
+
+    ``anc[k]`` is the ancestor of slot ``k`` for the points ``(u0 + k) / N``. Particle ``i`` gets
+    ``floor(N w_i)`` or ``ceil(N w_i)`` copies, ``N w_i`` on average; the last particle absorbs the rounding
+    of the sum.
+
+    Parameters
+    ----------
+    w : ndarray
+        Normalised weights, shape (N,).
+    u0 : float
+        A uniform draw on [0, 1).
+    anc : ndarray
+        Output: the ancestors, shape (N,).
+    """
     n = w.shape[0]
     inv = 1.0 / n
     j = 0
@@ -170,9 +217,28 @@ def systematic_resample(w, u0: float, anc) -> None:
 def mpf_init(p: MPFParams, x0, P0, y0, xh, Ph, st):
     """Particles from the prior: ``z ~ N(x0_z, P0_zz)``, each with the exact conditional ``l | z``.
 
-    Returns the work tuple ``(X, w, S, anc, xi, pub, st)``: particles (rows ``X_OM`` .. ``X_P11``),
-    normalised weights, the per-step scratch, ancestors, normal draws, published scalars and the
-    random stream.
+    Parameters
+    ----------
+    p : MPFParams
+        The filter's parameters.
+    x0 : ndarray
+        Prior mean ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+    P0 : ndarray
+        Prior covariance, shape (4, 4).
+    y0 : ndarray
+        The measured currents at t = 0 [A].
+    xh : ndarray
+        Output: the belief's mean ``x(0|0)``, shape (4,).
+    Ph : ndarray
+        Output: its covariance, shape (4, 4).
+    st : ndarray
+        The run's own random stream (:data:`pmsm.rng.ESTIMATOR`).
+
+    Returns
+    -------
+    tuple
+        The work ``(X, w, S, anc, xi, pub, st)``: particles (rows ``X_OM`` .. ``X_P11``), normalised weights,
+        the per-step scratch, ancestors, normal draws, published scalars and the random stream.
     """
     n = p.N
     X = np.empty((N_X, n))
@@ -443,7 +509,28 @@ def mpf_move(X, S, anc, xi) -> None:
 
 @kernel
 def mpf_step(p: MPFParams, xh, Ph, ws, u, y) -> float:
-    """Predict with ``u_t``, update with ``y_{t+1}``; returns the NIS (module docstring)."""
+    """Predict with ``u_t``, update with ``y_{t+1}``; returns the NIS (module docstring).
+
+    Parameters
+    ----------
+    p : MPFParams
+        The filter's parameters.
+    xh : ndarray
+        The estimate ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad], updated in place.
+    Ph : ndarray
+        Its covariance, shape (4, 4), updated in place.
+    ws : tuple
+        The run's work, as the init returned it.
+    u : ndarray
+        The input ``u_t = [u_alpha, u_beta]`` [V].
+    y : ndarray
+        The measured currents ``y_{t+1} = [i_alpha, i_beta]`` [A].
+
+    Returns
+    -------
+    float
+        The normalised innovation squared ``r' S^-1 r`` [-] of the update.
+    """
     X, w, S, anc, xi, pub, st = ws
     nis = mpf_condition(p, X, S, u, y, w)
     mpf_reweight(p, w, S, anc, pub, st)

@@ -39,6 +39,21 @@ __all__ = ["REDUCED_EKF", "ReducedEKFParams"]
 
 
 class ReducedEKFParams(NamedTuple):
+    """Parameters of the reduced 2-state EKF (module docstring, 'Noise').
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    Q_red : ndarray
+        Process noise on ``[omega, theta]`` without the current-noise part, shape (2, 2) [(rad/s)^2, rad^2 on
+        the diagonal].
+    R_z : ndarray
+        Covariance of the back-EMF observation, shape (2, 2) [A^2].
+    R : ndarray
+        Sensor noise on the currents driving (8), shape (2, 2) [A^2].
+    """
+
     co: Coeffs
     Q_red: np.ndarray  # (2, 2) process noise on [omega, theta], without the current-noise part
     R_z: np.ndarray  # (2, 2) covariance of the back-EMF observation

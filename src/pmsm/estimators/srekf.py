@@ -60,6 +60,20 @@ __all__ = ["REDUCED_SREKF", "SREKF", "ReducedSREKFParams", "SREKFParams", "sr_pr
 
 
 class SREKFParams(NamedTuple):
+    """Parameters of the square-root 4-state EKF.
+
+    Attributes
+    ----------
+    ekf : EKFParams
+        Model coefficients and noise.
+    Qf : ndarray
+        A factor of Q, ``Qf Qf' = Q``, shape (4, 4) [A, A, rad/s, rad by row].
+    Rf : ndarray
+        Lower Cholesky factor of R [A], shape (2, 2).
+    C : ndarray
+        The observation matrix ``[I 0]``, shape (2, 4).
+    """
+
     ekf: EKFParams
     Qf: np.ndarray  # (4, 4) a factor of Q: Qf Qf' = Q
     Rf: np.ndarray  # (2, 2) lower Cholesky factor of R
@@ -67,6 +81,20 @@ class SREKFParams(NamedTuple):
 
 
 class ReducedSREKFParams(NamedTuple):
+    """Parameters of the square-root reduced EKF.
+
+    Attributes
+    ----------
+    red : ReducedEKFParams
+        The reduced filter's model and noise.
+    Qf : ndarray
+        A factor of ``Q_red``, shape (2, 2) [rad/s, rad by row].
+    Rzf : ndarray
+        Lower Cholesky factor of ``R_z`` [A], shape (2, 2).
+    Rf : ndarray
+        Lower Cholesky factor of ``R`` [A] (the sensor noise on the currents driving (8)), shape (2, 2).
+    """
+
     red: ReducedEKFParams
     Qf: np.ndarray  # (2, 2) a factor of Q_red
     Rzf: np.ndarray  # (2, 2) lower Cholesky factor of R_z
@@ -89,8 +117,16 @@ def make_reduced_params(config: DriveConfig) -> ReducedSREKFParams:
 def sr_predict(A: np.ndarray, S: np.ndarray, N: np.ndarray, M: np.ndarray) -> None:
     """Time update of the factor in place: ``S <- tria([A S, N])``, so ``S S' = A S S' A' + N N'``.
 
-    ``S`` (n x n) is lower triangular, ``N`` (n x q) any factor of the noise covariance, ``M`` scratch of at
-    least n x (n + q).
+    Parameters
+    ----------
+    A : ndarray
+        The transition's Jacobian, shape (n, n).
+    S : ndarray
+        Lower-triangular factor of the covariance, shape (n, n), updated in place.
+    N : ndarray
+        Any factor of the process-noise covariance, shape (n, q).
+    M : ndarray
+        Scratch, at least (n, n + q).
     """
     n = S.shape[0]
     q = N.shape[1]
@@ -114,9 +150,27 @@ def sr_update(
 ) -> float:
     """Array-form measurement update (module docstring) in place; returns the NIS ``r' Re^-1 r``.
 
-    ``S`` (n x n) the predicted factor, ``C`` (p x n) the observation matrix, ``Rf`` (p x p) a factor of R,
-    ``r`` (p,) the innovation; ``x`` (n,) gets ``+= K r`` and ``S`` becomes the posterior factor. ``M``
-    (at least (p + n) x (p + n)) and ``e`` (p,) are scratch.
+    Parameters
+    ----------
+    S : ndarray
+        The predicted lower-triangular factor, shape (n, n); becomes the posterior factor.
+    C : ndarray
+        The observation matrix, shape (p, n).
+    Rf : ndarray
+        A factor of R, shape (p, p).
+    r : ndarray
+        The innovation, shape (p,).
+    x : ndarray
+        The state, shape (n,); gets ``+= K r``.
+    M : ndarray
+        Scratch, at least (p + n, p + n).
+    e : ndarray
+        Scratch, shape (p,).
+
+    Returns
+    -------
+    float
+        The normalised innovation squared [-].
     """
     n = S.shape[0]
     p = Rf.shape[0]

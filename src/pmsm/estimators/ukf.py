@@ -69,6 +69,24 @@ KAPPA = 0.0
 
 
 class UKFParams(NamedTuple):
+    """Parameters of the UKF: the EKF's model and noise, and the scaled sigma points (module docstring).
+
+    Attributes
+    ----------
+    ekf : EKFParams
+        Model coefficients and noise (the update is the EKF's, exact for the linear observation).
+    alpha : float
+        Spread of the points [-], in (0, 1].
+    beta : float
+        Prior-distribution weight [-] (2 is optimal for a Gaussian).
+    kappa : float
+        Secondary scaling [-].
+    gamma : float
+        ``sqrt(n + lambda)`` [-]: the points' distance in standard deviations.
+    Wm, Wc : ndarray
+        Mean and covariance weights [-], shape (2n + 1,).
+    """
+
     ekf: EKFParams
     alpha: float
     beta: float
@@ -79,7 +97,22 @@ class UKFParams(NamedTuple):
 
 
 def sigma_weights(alpha: float, beta: float, kappa: float, n: int = N_STATE) -> tuple[float, np.ndarray, np.ndarray]:
-    """``sqrt(n + lambda)`` and the mean and covariance weights of the scaled sigma points (module docstring)."""
+    """``sqrt(n + lambda)`` and the mean and covariance weights of the scaled sigma points (module docstring).
+
+    Parameters
+    ----------
+    alpha, beta, kappa : float
+        The scaled unscented transform's parameters [-].
+    n : int
+        States.
+
+    Returns
+    -------
+    gamma : float
+        ``sqrt(n + lambda)`` [-].
+    Wm, Wc : ndarray
+        Mean and covariance weights, shape (2n + 1,).
+    """
     lam = alpha**2 * (n + kappa) - n
     Wm = np.full(2 * n + 1, 0.5 / (n + lam))
     Wc = Wm.copy()
@@ -107,6 +140,20 @@ def aliased_angle_variance(p_theta: float, gamma: float, Wc: np.ndarray) -> floa
 
     The two angle points sit ``+-gamma sqrt(p_theta)`` from the mean; their deviations are wrapped to
     (-pi, pi], so beyond ``gamma sqrt(p_theta) = pi`` they alias. Without aliasing this is ``p_theta``.
+
+    Parameters
+    ----------
+    p_theta : float
+        Variance of the angle [rad^2].
+    gamma : float
+        ``sqrt(n + lambda)`` (:func:`sigma_weights`).
+    Wc : ndarray
+        Covariance weights.
+
+    Returns
+    -------
+    float
+        The variance the points carry [rad^2].
     """
     off = gamma * math.sqrt(p_theta)
     w = math.remainder(off, 2.0 * math.pi)  # the offset wrapped to [-pi, pi]
@@ -115,7 +162,20 @@ def aliased_angle_variance(p_theta: float, gamma: float, Wc: np.ndarray) -> floa
 
 @inline_kernel
 def circular_mean(W: np.ndarray, angles: np.ndarray) -> float:
-    """Weighted circular mean ``atan2(sum W sin, sum W cos)`` in (-pi, pi]."""
+    """Weighted circular mean ``atan2(sum W sin, sum W cos)`` in (-pi, pi].
+
+    Parameters
+    ----------
+    W : ndarray
+        Weights, shape (m,).
+    angles : ndarray
+        Angles [rad], shape (m,).
+
+    Returns
+    -------
+    float
+        The mean angle [rad].
+    """
     s = 0.0
     c = 0.0
     for i in range(W.shape[0]):
@@ -183,8 +243,22 @@ def ukf_step(p: UKFParams, xh, Ph, ws, u, y) -> float:
 
 
 def unscented_kf(name: str = "ukf", **options: float) -> Estimator:
-    """A UKF plug-in; ``options`` are :func:`make_params`'s (``alpha``, ``beta``, ``kappa``). The registered
-    ``ukf`` uses the defaults and takes the same names as estimator options."""
+    """A UKF plug-in with its own sigma-point parameters.
+
+    The registered ``ukf`` uses the defaults and takes the same names as estimator options.
+
+    Parameters
+    ----------
+    name : str
+        The plug-in's name.
+    **options : float
+        :func:`make_params`'s ``alpha``, ``beta``, ``kappa``, validated now rather than inside a study.
+
+    Returns
+    -------
+    Estimator
+        The plug-in record.
+    """
     make_params(DriveConfig(), **options)  # validate now, not inside a study
     return Estimator(
         name=name,
