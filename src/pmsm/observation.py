@@ -50,8 +50,23 @@ def observation_names(observe: str = "belief", preview: int = 0) -> tuple[str, .
 
 
 def observation_bounds(observe: str = "belief", preview: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """The low and high bounds (float32) of each entry of :func:`observation_names`: currents within
-    ``+-1000 A``, speed ``+-1e4 rad/s``, variances ``[0, 1e6]``, the request ``+-30 rad/s``."""
+    """The low and high bounds (float32) of each entry of :func:`observation_names`.
+
+    Currents within ``+-1000 A``, speed ``+-1e4 rad/s``, variances ``[0, 1e6]``, the request within its
+    physical range (:data:`pmsm.bounds.BOUNDS`).
+
+    Parameters
+    ----------
+    observe : {"belief", "true"}
+        What the agent observes.
+    preview : int
+        Samples of the request ahead.
+
+    Returns
+    -------
+    lo, hi : ndarray
+        float32, one entry per observed value.
+    """
     hi = [I_MAX, I_MAX, W_MAX, 1.0, 1.0]
     lo = [-v for v in hi]
     if observe == "belief":
@@ -71,9 +86,37 @@ def _put(obs, k: int, v: float, lo, hi) -> None:
 
 @kernel
 def write_observation(obs, x, xh, Ph, ref, t: int, belief: bool, n_preview: int, lo, hi) -> tuple[float, float]:
-    """The observation of sample ``t`` into ``obs`` (float32, or float64 holding float32 values): of the belief
-    ``xh, Ph`` or the truth ``x``, with the request ``ref`` (``N + 1`` values, ``t = 0..N``). Returns the cosine
-    and sine of the observed angle in float64 (the frame of the action taken on this observation)."""
+    """The observation of sample ``t`` into ``obs`` (float32, or float64 holding float32 values).
+
+    Of the belief ``xh, Ph`` or the truth ``x``, with the request ``ref``; each value clipped to its bounds
+    (a non-finite one reads 0), so a diverged run cannot hand an agent NaN.
+
+    Parameters
+    ----------
+    obs : ndarray
+        Output, one entry per :func:`observation_names`.
+    x : ndarray
+        The true state ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+    xh : ndarray
+        The belief's mean, same order.
+    Ph : ndarray
+        The belief's covariance, shape (4, 4).
+    ref : ndarray
+        The speed request [rad/s], ``N + 1`` values, ``t = 0..N``.
+    t : int
+        The sample.
+    belief : bool
+        Observe the belief (else the truth).
+    n_preview : int
+        Samples of the request ahead.
+    lo, hi : ndarray
+        The bounds (:func:`observation_bounds`).
+
+    Returns
+    -------
+    tuple of float
+        Cosine and sine of the observed angle in float64 (the frame of the action taken on this observation).
+    """
     s_ = xh if belief else x
     c = math.cos(s_[3])
     s = math.sin(s_[3])

@@ -19,7 +19,18 @@ __all__ = ["check_output_dir", "check_output_file", "not_utf8", "same_file", "wr
 
 
 def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
-    """Whether ``a`` and ``b`` name the same file (links and relative paths resolved; either may not exist)."""
+    """Whether ``a`` and ``b`` name the same file (links and relative paths resolved; either may not exist).
+
+    Parameters
+    ----------
+    a, b : str or path-like
+        The two paths.
+
+    Returns
+    -------
+    bool
+        True where they are one file.
+    """
     pa, pb = Path(a), Path(b)
     with contextlib.suppress(OSError):
         if pa.exists() and pb.exists():
@@ -32,7 +43,18 @@ def write_mend(err: int | None) -> str:
 
     A full disk and a read-only folder are found only when the bytes are written (the checks before the work
     cannot see how much room the result will need); the message must then say what to change, not only what
-    the system said."""
+    the system said.
+
+    Parameters
+    ----------
+    err : int or None
+        The ``errno`` of the failed write.
+
+    Returns
+    -------
+    str
+        The mend, to end a message with.
+    """
     import errno
 
     if err in (errno.ENOSPC, getattr(errno, "EDQUOT", -1), errno.EFBIG):
@@ -45,9 +67,25 @@ def write_mend(err: int | None) -> str:
 
 
 def not_utf8(path: str | os.PathLike[str], err: UnicodeDecodeError, what: str) -> str:
-    """One line for a ``what`` file (TOML, so UTF-8 by definition) that is not UTF-8: the file, the first bad byte
-    and where it is, and the mend. Python's own text (``'utf-8' codec can't decode byte 0xe9 in position 12:
-    invalid continuation byte``) names neither the file nor what to do."""
+    """One line for a ``what`` file (TOML, so UTF-8 by definition) that is not UTF-8.
+
+    The file, the first bad byte and where it is, and the mend. Python's own text (``'utf-8' codec can't
+    decode byte 0xe9 in position 12: invalid continuation byte``) names neither the file nor what to do.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    err : UnicodeDecodeError
+        What decoding it raised.
+    what : str
+        What the file is (``study file``).
+
+    Returns
+    -------
+    str
+        The message.
+    """
     byte = err.object[err.start : err.start + 1].hex() if isinstance(err.object, bytes | bytearray) else "?"
     line = err.object[: err.start].count(b"\n") + 1 if isinstance(err.object, bytes | bytearray) else None
     where = f" on line {line}" if line is not None else ""
@@ -91,6 +129,22 @@ def check_output_file(
     Refused, with the fix: a suffix not in ``suffixes`` (lower case, with the dot), an existing directory, a
     folder that does not exist or cannot be written, and a path that is one of ``inputs`` (writing it would
     destroy the data being read). An existing file is fine (it is replaced atomically when written).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The path given.
+    flag : str
+        The option it came from (``--out``), the head of every message.
+    suffixes : iterable of str, optional
+        The extensions allowed (``.png``); None: any.
+    inputs : iterable of path-like
+        The files the command reads; the output may not be one of them.
+
+    Returns
+    -------
+    Path
+        ``path``; ``ValueError`` with one line otherwise.
     """
     p = Path(path)
     if suffixes is not None:
@@ -113,6 +167,20 @@ def check_output_dir(
     """Check that ``path`` is, or can be created as, a writable folder; returns it as a :class:`Path`.
 
     A missing folder is created later by the command (its parent must exist); an existing file is refused.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The path given.
+    flag : str
+        The option it came from (``--out``), the head of every message.
+    inputs : iterable of path-like
+        The files the command reads; the output may not be one of them.
+
+    Returns
+    -------
+    Path
+        ``path``; ``ValueError`` with one line otherwise.
     """
     p = Path(path)
     if p.exists() and not p.is_dir():

@@ -32,11 +32,33 @@ __all__ = ["CONTINUOUS", "EULER_AB", "PLANTS", "SALIENT_DQ", "ContinuousParams",
 
 
 class PlantParams(NamedTuple):
+    """Parameters of the discrete plants (``euler-ab``, ``salient-dq``): the truth's own model and noise.
+
+    Attributes
+    ----------
+    co : Coeffs
+        The plant's coefficients (the scenario's truth, which may differ from the estimators' model).
+    F_Q : ndarray
+        A factor of the process noise, ``F_Q F_Q' = Q``, shape (4, 4) [A, A, rad/s, rad by row].
+    """
+
     co: Coeffs  # the plant's own coefficients (the scenario's truth)
     F_Q: np.ndarray  # (4, 4)
 
 
 class ContinuousParams(NamedTuple):
+    """Parameters of the continuous plant: model (1) integrated by RK4 between samples.
+
+    Attributes
+    ----------
+    co : Coeffs
+        The plant's coefficients.
+    F_Q : ndarray
+        A factor of the process noise per sample, shape (4, 4) [A, A, rad/s, rad by row].
+    n_sub : int
+        RK4 substeps per sample.
+    """
+
     co: Coeffs
     F_Q: np.ndarray
     n_sub: int  # RK4 substeps per sample
@@ -90,8 +112,31 @@ def salient_dq_step(p: PlantParams, x, u, T_L, z, x_next) -> None:
 def continuous_f(
     co: Coeffs, i_a: float, i_b: float, w: float, th: float, u_a: float, u_b: float, T_L: float
 ) -> tuple[float, float, float, float]:
-    """Model (1): the time derivatives of ``[i_alpha, i_beta, omega, theta]`` (the reference form; the
-    plant's kernel evaluates the same expressions with the angle's sine and cosine by rotation)."""
+    """Model (1): the time derivatives of ``[i_alpha, i_beta, omega, theta]``.
+
+    The reference form; the plant's kernel evaluates the same expressions with the angle's sine and cosine by
+    rotation.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The plant's coefficients.
+    i_a, i_b : float
+        Stator currents [A].
+    w : float
+        Electrical speed [rad/s].
+    th : float
+        Electrical angle [rad].
+    u_a, u_b : float
+        Stator voltages [V].
+    T_L : float
+        Load torque [N m].
+
+    Returns
+    -------
+    tuple of float
+        The derivatives [A/s, A/s, rad/s^2, rad/s].
+    """
     return _f_sc(co, i_a, i_b, w, math.sin(th), math.cos(th), u_a, u_b, T_L)
 
 

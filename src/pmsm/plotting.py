@@ -39,7 +39,17 @@ def save_figure(fig, path: str | os.PathLike[str] | IO[bytes], *, dpi: int = 110
     ``savefig`` writes the final name in place: an error part-way (a full disk) or a kill leaves a truncated
     image where a good one was. Here the image is written to a temporary beside it, in the format of the
     final name's extension, and renamed over it only when complete. A file object (an in-memory buffer) is
-    written directly, as PNG."""
+    written directly, as PNG.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str, path-like or binary file object
+        Where to write it.
+    dpi : int
+        Resolution [dots per inch].
+    """
     from pmsm.io import atomic_path
 
     try:
@@ -76,10 +86,24 @@ def _dq(alpha: np.ndarray, beta: np.ndarray, theta: np.ndarray) -> tuple[np.ndar
 
 
 def plot_trajectory(tr: Trajectory, path: str | Path, title: str = "", *, pole_pairs: float | None = None) -> None:
-    """Speed (true, estimated, requested; rpm beside rad/s given ``pole_pairs``), the wrapped theta error with
+    """One run's figure: speed, angle error, currents, load and inputs.
+
+    Speed (true, estimated, requested; rpm beside rad/s given ``pole_pairs``), the wrapped theta error with
     +-2 sigma, i_d and i_q (the true currents in the true rotor frame, the estimated ones in the estimated frame
     the controller acts in), the load against the estimate of a load-aware filter (``T_L_hat`` finite), and the
-    inputs."""
+    inputs.
+
+    Parameters
+    ----------
+    tr : Trajectory
+        The run.
+    path : str or Path
+        The image file (:func:`save_figure`).
+    title : str
+        The figure's title.
+    pole_pairs : float, optional
+        The motor's pole pairs [-], to show the shaft's speed in rpm.
+    """
     d = tr.data
     t = d["t"]
     load = "T_L_hat" in d and bool(np.isfinite(d["T_L_hat"]).any())
@@ -122,6 +146,13 @@ def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) ->
 
     A log-log survival plot shows the rare wrong-direction runs as the heavy right tail that
     dominates the mean, which a box plot would hide.
+
+    Parameters
+    ----------
+    results : sequence of StudyResult
+        The study cells, with their per-run losses.
+    path : str or Path
+        The image file.
     """
     scenarios = list(dict.fromkeys(r.scenario for r in results))
     fig, axes = plt.subplots(
@@ -150,9 +181,22 @@ def plot_loss_distributions(results: Sequence[StudyResult], path: str | Path) ->
 def plot_belief_comparison(
     trajs: Sequence[Trajectory], labels: Sequence[str], path: str | Path, title: str = ""
 ) -> None:
-    """The same run under several estimators/controllers: true and estimated speed, and the wrapped angle
-    error with each belief's +-2 sigma band (how a filter that locks onto the mirror differs from one
-    that keeps both hypotheses)."""
+    """The same run under several estimators/controllers.
+
+    True and estimated speed, and the wrapped angle error with each belief's +-2 sigma band (how a filter
+    that locks onto the mirror differs from one that keeps both hypotheses).
+
+    Parameters
+    ----------
+    trajs : sequence of Trajectory
+        The runs, on common random numbers.
+    labels : sequence of str
+        One legend entry per run.
+    path : str or Path
+        The image file.
+    title : str
+        The figure's title.
+    """
     fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, constrained_layout=True)
     for k, (tr, label) in enumerate(zip(trajs, labels, strict=True)):
         d = tr.data

@@ -25,7 +25,18 @@ def count_ci(k: int, ci: list[float]) -> str:
 
 
 def results_table(records: list[dict]) -> str:
-    """One row per record: loss mean ± s.e., median, p95, wrong direction with its 95% Wilson CI, RMSE, NEES."""
+    """One row per record: loss mean ± s.e., median, p95, wrong direction with its 95% Wilson CI, RMSE, NEES.
+
+    Parameters
+    ----------
+    records : list of dict
+        Study records (:func:`pmsm.results.cell_record`).
+
+    Returns
+    -------
+    str
+        The Markdown table.
+    """
     head = (
         "| scenario | controller | estimator | runs | loss mean ± s.e. | median | p95 | speed loss | "
         "wrong direction | rate [95% CI] | diverged | RMSE ω | RMSE θ | NEES |"
@@ -44,7 +55,19 @@ def results_table(records: list[dict]) -> str:
 
 
 def replace_block(path: str | Path, name: str, body: str) -> None:
-    """Replace the text between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in ``path``."""
+    """Replace the text between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in ``path``.
+
+    So generated tables live in hand-written documents, and a test can re-render them.
+
+    Parameters
+    ----------
+    path : str or Path
+        The Markdown file, rewritten in place; ``ValueError`` where it has no such block.
+    name : str
+        The block's name.
+    body : str
+        The new text.
+    """
     p = Path(path)
     text = p.read_text()
     pattern = re.compile(rf"(<!-- {re.escape(name)}:begin -->).*?(<!-- {re.escape(name)}:end -->)", re.S)
@@ -57,8 +80,20 @@ def replace_block(path: str | Path, name: str, body: str) -> None:
 
 
 def paired_table(tests: list[dict]) -> str:
-    """Paired comparisons of study cells against a reference cell (examples/controller_study.py):
-    the exact McNemar test on the wrong-direction outcomes and a paired t interval on the loss."""
+    """Paired comparisons of study cells against a reference cell (examples/controller_study.py).
+
+    The exact McNemar test on the wrong-direction outcomes and a paired t interval on the loss.
+
+    Parameters
+    ----------
+    tests : list of dict
+        The comparisons, as the study's ``paired`` records.
+
+    Returns
+    -------
+    str
+        The Markdown table.
+    """
     lines = [
         "| scenario | controller | estimator | vs | runs | wrong dir. only this / only ref. | McNemar p | "
         "loss difference (this - ref.) [95% CI] |",
@@ -74,8 +109,21 @@ def paired_table(tests: list[dict]) -> str:
 
 
 def scenario_table(scenarios) -> str:
-    """The scenario library: name, horizon, the truth's plant and what differs from the seed, and the
-    one-line description (the ``scenarios`` block of docs/scenarios.md; a test re-renders it from the library)."""
+    """The scenario library as a Markdown table.
+
+    Name, horizon, the truth's plant and what differs from the seed, and the one-line description (the
+    ``scenarios`` block of docs/scenarios.md; a test re-renders it from the library).
+
+    Parameters
+    ----------
+    scenarios : iterable of Scenario
+        The scenarios, in the table's order (the library's values).
+
+    Returns
+    -------
+    str
+        The table.
+    """
     lines = ["| scenario | horizon | plant | description |", "|---|---|---|---|"]
     for sc in scenarios:
         lines.append(f"| `{sc.name}` | {sc.horizon_s:g} s | {sc.truth.plant} | {sc.description} |")

@@ -150,7 +150,21 @@ def _replay(store, cell: dict, rows: dict):
 
 
 def render_report(folder: str | Path, *, replay: bool = True) -> str:
-    """The HTML text of the report on the store at ``folder``."""
+    """The HTML text of the report on the store at ``folder``.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The study's store.
+    replay : bool
+        Replay each cell's worst run for its figure (checked against the stored loss); False leaves the section
+        out, for a store whose scenario files are gone.
+
+    Returns
+    -------
+    str
+        One self-contained HTML page.
+    """
     from pmsm.analyses import ANALYSES
     from pmsm.params import rpm
     from pmsm.plotting import plot_loss_distributions, plot_rates, plot_replay
@@ -352,7 +366,22 @@ def _page(name: str, parts: list[str]) -> str:
 
 
 def write_report(folder: str | Path, out: str | Path, *, replay: bool = True) -> Path:
-    """Render the report on the store at ``folder`` into the HTML file ``out`` (written atomically)."""
+    """Render the report on the store at ``folder`` into the HTML file ``out`` (written atomically).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The study's store.
+    out : str or Path
+        The HTML file.
+    replay : bool
+        As for :func:`render_report`.
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
     from pmsm.io import atomic_path
 
     text = render_report(folder, replay=replay)

@@ -28,7 +28,17 @@ SCHEDULERS = ("local", "dask")
 
 
 def check_scheduler(name: str, workers: int | None, threads: int | None) -> None:
-    """``ValueError`` (one line) for a scheduler spec that cannot work."""
+    """``ValueError`` (one line) for a scheduler spec that cannot work.
+
+    Parameters
+    ----------
+    name : str
+        ``local``, ``dask`` or ``tcp://HOST:PORT``.
+    workers : int, optional
+        Worker processes (``dask`` only).
+    threads : int, optional
+        Threads per chunk (``local`` only).
+    """
     if name not in SCHEDULERS and not name.startswith("tcp://"):
         raise ValueError(f"unknown scheduler {name!r}; use local, dask or tcp://HOST:PORT")
     if name.startswith("tcp://"):
@@ -43,7 +53,24 @@ def check_scheduler(name: str, workers: int | None, threads: int | None) -> None
 
 @contextmanager
 def scheduler(name: str = "local", *, workers: int | None = None, threads: int | None = None, retries: int = 3):
-    """A context giving ``run(fn, tasks) -> iterator of (task, result)`` for the scheduler ``name``."""
+    """A context giving ``run(fn, tasks) -> iterator of (task, result)`` for the scheduler ``name``.
+
+    Parameters
+    ----------
+    name : str
+        ``local``, ``dask`` or ``tcp://HOST:PORT`` (:func:`check_scheduler`).
+    workers : int, optional
+        Worker processes of a local Dask cluster (default 2).
+    threads : int, optional
+        Threads per chunk, ``local`` only.
+    retries : int
+        How many times a task whose workers died (``KilledWorker``) is submitted again.
+
+    Yields
+    ------
+    callable
+        ``run(fn, tasks)``, calling ``fn(task, threads)`` and yielding ``(task, result)`` as results come in.
+    """
     check_scheduler(name, workers, threads)
     if name == "local":
 

@@ -39,6 +39,34 @@ def tune(
     A point's score is the sum of ``objective`` over ``scenarios``. Every point is validated before the
     first run (a bad value is refused before any time is spent); ``progress(done, total)`` counts runs over
     the whole grid, so a long grid point shows progress too.
+
+    Parameters
+    ----------
+    controller : str
+        The controller whose options are tuned.
+    scenarios : sequence of str
+        Scenario names.
+    grid : dict of str to sequence of float
+        Controller option -> the values to try.
+    estimator : str
+        The estimator the controller runs on.
+    runs : int
+        Monte Carlo runs per point and scenario.
+    horizon_s : float
+        Horizon of each run [s].
+    seed : int
+        The study seed (common random numbers across points).
+    objective : str
+        The summary figure minimised (:data:`OBJECTIVES`).
+    progress : callable, optional
+        ``progress(done, total)``, in runs.
+    chunk_size : int
+        Runs per compiled call.
+
+    Returns
+    -------
+    list of dict
+        One record per point (its options, the per-scenario figures and the ``score``), lowest score first.
     """
     ctrl = CONTROLLERS.pick(controller)
     if objective not in OBJECTIVES:
