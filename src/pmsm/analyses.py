@@ -28,6 +28,22 @@ __all__ = ["ANALYSES", "Analysis", "check_analyses", "hyperstate_decisions", "re
 
 @dataclass(frozen=True)
 class Analysis:
+    """A study's ``[[analysis]]`` kind: what runs once every cell of the grid is done.
+
+    Attributes
+    ----------
+    name : str
+        The ``kind`` a study file names.
+    description : str
+        One line for the docs and the report.
+    params : type of pydantic.BaseModel
+        The entry's keys and their checks.
+    run : callable
+        ``run(params, *, seed, config)`` -> a JSON-able result with a ``rows`` list.
+    columns : tuple of (str, str)
+        ``(key in each row, column title)`` for the tables.
+    """
+
     name: str
     description: str
     params: type[BaseModel]
@@ -36,7 +52,20 @@ class Analysis:
 
 
 def reduce_cov(P: np.ndarray, keep_p34: bool) -> np.ndarray:
-    """The hyper-state's covariance ``diag(0, 0, P33, P44)`` (plus ``P34`` if kept) of each ``P[k]``."""
+    """The hyper-state's covariance ``diag(0, 0, P33, P44)`` (plus ``P34`` if kept) of each ``P[k]``.
+
+    Parameters
+    ----------
+    P : ndarray
+        Covariances, shape (..., 4, 4).
+    keep_p34 : bool
+        Keep the omega-theta covariance.
+
+    Returns
+    -------
+    ndarray
+        The reduced covariances, same shape.
+    """
     H = np.zeros_like(P)
     H[:, 2, 2] = P[:, 2, 2]
     H[:, 3, 3] = P[:, 3, 3]
@@ -52,7 +81,27 @@ def hyperstate_decisions(
 
     Along ``runs`` recorded ``dual`` trajectories the beliefs are rebuilt exactly by the offline filter
     and the controller is replayed on the full covariance (a check: 0), on ``diag(0, 0, P33, P44)``
-    (``h``, Conjecture 1) and on that plus ``P34`` (``h34``); returns ``||u_H - u|| / ||u||`` for each.
+    (``h``, Conjecture 1) and on that plus ``P34`` (``h34``).
+
+    Parameters
+    ----------
+    scenario : str
+        The scenario.
+    runs : int
+        Recorded runs.
+    seed : int
+        The study seed.
+    horizon_s : float
+        Horizon of each run [s].
+    estimator : str
+        The estimator whose beliefs the controller is fed.
+    config : DriveConfig, optional
+        The drive (default the test system).
+
+    Returns
+    -------
+    dict of str to float
+        ``||u_H - u|| / ||u||`` [-] for each reduced belief.
     """
     from pmsm.engine import replay_kernel
     from pmsm.simulation import estimate_offline, simulate
@@ -129,7 +178,24 @@ def check_analyses(entries: list[Any], scenarios: list[str], estimators: list[st
     """Validate ``[[analysis]]`` entries; returns them with defaults filled in (``ValueError`` naming the key).
 
     With the file, not after the grid: an analysis runs once every cell is done, and a correction makes it
-    another study. ``horizon_s`` is checked in samples of ``dt`` and for the memory of one recorded run."""
+    another study. ``horizon_s`` is checked in samples of ``dt`` and for the memory of one recorded run.
+
+    Parameters
+    ----------
+    entries : list
+        The study file's ``[[analysis]]`` tables.
+    scenarios : list of str
+        The study's scenarios (an analysis may only name those).
+    estimators : list of str
+        The study's estimators.
+    dt : float
+        Sampling period [s].
+
+    Returns
+    -------
+    list of dict
+        The checked entries.
+    """
     from pmsm.simulation import check_memory, horizon_steps, trajectory_memory
 
     out = []
@@ -170,6 +236,21 @@ def check_analyses(entries: list[Any], scenarios: list[str], estimators: list[st
 
 
 def run_analysis(entry: dict, *, seed: int, config: DriveConfig) -> dict:
-    """Run one checked ``[[analysis]]`` entry."""
+    """Run one checked ``[[analysis]]`` entry.
+
+    Parameters
+    ----------
+    entry : dict
+        An entry as :func:`check_analyses` returned it.
+    seed : int
+        The study seed.
+    config : DriveConfig
+        The drive.
+
+    Returns
+    -------
+    dict
+        The analysis' JSON-able result, with a ``rows`` list.
+    """
     a = ANALYSES[entry["kind"]]
     return a.run(a.params.model_validate(entry), seed=seed, config=config)

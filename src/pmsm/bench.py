@@ -41,7 +41,28 @@ def bench_single(
     scenario: str = _SCENARIO,
     clock: Callable[[], float] = time.perf_counter,
 ) -> float:
-    """Steps per second of single trajectories on one thread (plant + estimator + controller)."""
+    """Steps per second of single trajectories on one thread (plant + estimator + controller).
+
+    Parameters
+    ----------
+    controller, estimator : str
+        The plug-ins.
+    steps : int
+        Samples per trajectory.
+    trajectories : int
+        Trajectories per repeat.
+    repeats : int
+        Repeats; the best counts.
+    scenario : str
+        The scenario.
+    clock : callable
+        The timer [s] (a test passes a fake one).
+
+    Returns
+    -------
+    float
+        The best rate [steps/s].
+    """
     dt = 125e-6
     run_study(scenario, controller=controller, estimator=estimator, runs=1, horizon_s=4 * dt, threads=1, block_size=1)
     best = 0.0
@@ -72,8 +93,30 @@ def bench_batch(
     repeats: int = 1,
     scenario: str = _SCENARIO,
 ) -> dict[str, float]:
-    """Steps per second of a batch of ``runs`` trajectories on ``threads`` threads (default: all), in blocks of
-    ``block_size`` runs (1: the per-run path); the best of ``repeats``."""
+    """Steps per second of a batch of ``runs`` trajectories on ``threads`` threads.
+
+    Parameters
+    ----------
+    runs : int
+        Trajectories.
+    steps : int
+        Samples per trajectory.
+    threads : int, optional
+        Threads (default: all).
+    block_size : int
+        Runs per block (1: the per-run path).
+    controller, estimator : str
+        The plug-ins.
+    repeats : int
+        Repeats; the best counts.
+    scenario : str
+        The scenario.
+
+    Returns
+    -------
+    dict of str to float
+        ``steps_per_s`` [steps/s], ``wall_s`` [s] and ``threads`` of the best repeat.
+    """
     dt = 125e-6
     threads = threads or default_threads()
     kw = {"controller": controller, "estimator": estimator, "threads": threads, "block_size": block_size}
@@ -120,8 +163,23 @@ def _sincos_loop(block: int, steps: int) -> float:
 
 
 def bench_floor(block: int = BLOCK, steps: int = 20000) -> dict[str, float]:
-    """Nanoseconds per run-step (one thread) of the scalar work a block cannot vectorise: the six normals and
-    the three sine-cosine pairs of a PI + EKF step, timed alone over a block of runs (best of 3)."""
+    """Nanoseconds per run-step (one thread) of the scalar work a block cannot vectorise.
+
+    The six normals and the three sine-cosine pairs of a PI + EKF step, timed alone over a block of runs
+    (best of 3).
+
+    Parameters
+    ----------
+    block : int
+        Runs per block.
+    steps : int
+        Samples.
+
+    Returns
+    -------
+    dict of str to float
+        Name of the work -> [ns] per run-step.
+    """
     out = {}
     for name, fn in (("normals_ns", _normals_loop), ("sincos_ns", _sincos_loop)):
         fn(block, 2)
@@ -154,8 +212,18 @@ def _riccati_unrolled(ric, reps: int, ws, B, Xi, U, h: int, m: int, n: int) -> f
 
 
 def bench_riccati(reps: int = 100000) -> dict[str, tuple[float, float]]:
-    """Microseconds per recursion of the LQ controllers' problems (their models at one belief, the default
-    horizon), ``(loop kernel, unrolled kernel)`` for ``lqg`` (5 states, also dual's) and ``cautious`` (7)."""
+    """Microseconds per recursion of the LQ controllers' problems (their models at one belief, default horizon).
+
+    Parameters
+    ----------
+    reps : int
+        Recursions timed.
+
+    Returns
+    -------
+    dict of str to tuple of float
+        ``(loop kernel, unrolled kernel)`` [us] for ``lqg`` (5 states, also dual's) and ``cautious`` (7).
+    """
     from pmsm.controllers import cautious, lqg, riccati_unrolled
     from pmsm.controllers.lq import NO_AFF, riccati_kernel, riccati_work_size
     from pmsm.params import DriveConfig

@@ -49,7 +49,16 @@ INTERRUPT = _Interrupt()
 
 
 class Progress:
-    """One progress line on ``stream`` (default stderr) for one task at a time; see the module docstring."""
+    """One progress line on ``stream`` (default stderr) for one task at a time; see the module docstring.
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Where the line goes; a terminal gets one redrawn line, anything else a plain line every
+        :attr:`log_every` seconds.
+    enabled : bool
+        False: draw nothing (``--quiet``), while still raising a pending interrupt on :meth:`update`.
+    """
 
     log_every = 10.0  # seconds between plain lines when the stream is not a terminal
 
@@ -66,6 +75,15 @@ class Progress:
         self._drawn = False
 
     def start(self, description: str, total: int) -> None:
+        """Begin a task: ``total`` units of work described as ``description``.
+
+        Parameters
+        ----------
+        description : str
+            What is being done, the head of the line.
+        total : int
+            Units of work (runs), at least 1.
+        """
         self.clear()
         self._desc, self._total, self._done = description, max(int(total), 1), 0
         self._t0 = self._last = time.monotonic()
@@ -74,6 +92,15 @@ class Progress:
             self._draw()
 
     def update(self, done: int) -> None:
+        """Record that ``done`` of the task's units are finished, and redraw when it is time to.
+
+        A Ctrl-C caught while compiled code ran is raised here, between chunks.
+
+        Parameters
+        ----------
+        done : int
+            Units finished so far (not an increment).
+        """
         if INTERRUPT.pending:
             INTERRUPT.pending = False
             raise KeyboardInterrupt
@@ -146,14 +173,37 @@ class Progress:
 
 @dataclass(frozen=True)
 class Column:
+    """A column of :func:`render_table`.
+
+    Attributes
+    ----------
+    header : str
+        Its heading.
+    rank : int
+        0: always shown; larger: dropped first when the table is too wide.
+    align : str
+        ``">"`` (right, numbers) or ``"<"`` (left, names).
+    """
+
     header: str
     rank: int  # 0 = always shown; larger = dropped first when the table is too wide
     align: str = ">"
 
 
 def table_width(stream: IO[str] | None = None) -> int | None:
-    """The width a table on ``stream`` (default stdout) must fit: the terminal's, or ``COLUMNS`` when set;
-    None (no limit) for a pipe or a file, which get whole tables."""
+    """The width a table on ``stream`` (default stdout) must fit.
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Where the table goes.
+
+    Returns
+    -------
+    int or None
+        The terminal's width, or ``COLUMNS`` when set [characters]; None (no limit) for a pipe or a file, which
+        get whole tables.
+    """
     stream = stream if stream is not None else sys.stdout
     if _is_tty(stream):
         return shutil.get_terminal_size((80, 24)).columns
@@ -168,6 +218,24 @@ def render_table(
 
     Unless ``wide``, columns are dropped from the highest rank down until the table fits ``width`` (rank 0
     never); a last line names the columns left out.
+
+    Parameters
+    ----------
+    title : str
+        The first line.
+    columns : list of Column
+        The columns.
+    rows : list of list of str
+        The cells, already formatted.
+    width : int, optional
+        The width to fit [characters] (:func:`table_width`); None: no limit.
+    wide : bool
+        Keep every column whatever the width.
+
+    Returns
+    -------
+    str
+        The table's lines.
     """
     sizes = [max([len(c.header)] + [len(r[j]) for r in rows]) for j, c in enumerate(columns)]
     keep = list(range(len(columns)))
@@ -207,5 +275,16 @@ def json_text(obj: object) -> str:
     """``obj`` as strict JSON for ``--json``: a float that is not a number (NaN, an infinity) is ``null``.
 
     Python's ``json`` writes ``NaN``, which JSON lacks: JavaScript's ``JSON.parse`` and other strict readers
-    refuse the whole document. Stores keep their own files as they are; this is the commands' stdout."""
+    refuse the whole document. Stores keep their own files as they are; this is the commands' stdout.
+
+    Parameters
+    ----------
+    obj : object
+        JSON-able data (dicts, lists, strings, numbers, numpy scalars).
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
     return json.dumps(_finite_or_none(obj), indent=1, allow_nan=False)

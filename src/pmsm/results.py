@@ -41,7 +41,24 @@ def _desc(cell: Cell | dict) -> dict:
 
 
 def cell_record(cell: Cell | dict, rows: dict[str, np.ndarray], meta: dict, study: Study | dict) -> dict[str, Any]:
-    """The flat record of a complete cell (the keys of :meth:`pmsm.simulation.StudyResult.record`, + option)."""
+    """The flat record of a complete cell (the keys of :meth:`pmsm.simulation.StudyResult.record`, + option).
+
+    Parameters
+    ----------
+    cell : Cell or dict
+        The cell.
+    rows : dict of str to ndarray
+        Its per-run columns, run by run.
+    meta : dict
+        The cell's stored metadata.
+    study : Study or dict
+        The study it belongs to.
+
+    Returns
+    -------
+    dict
+        The record: the cell's names, the summary figures and their intervals.
+    """
     c = _desc(cell)
     q = study.q if isinstance(study, Study) else study["q"]
     seed = study.seed if isinstance(study, Study) else study["seed"]
@@ -64,7 +81,20 @@ def cell_record(cell: Cell | dict, rows: dict[str, np.ndarray], meta: dict, stud
 
 
 def paired_records(study: Study | dict, rows: dict[str, dict[str, np.ndarray]]) -> list[dict]:
-    """The study's paired comparisons (cell against reference on the same runs) whose two cells are in ``rows``."""
+    """The study's paired comparisons (cell against reference on the same runs) whose two cells are in ``rows``.
+
+    Parameters
+    ----------
+    study : Study or dict
+        The study, with its ``paired`` requests.
+    rows : dict of str to dict
+        Cell id -> its per-run columns.
+
+    Returns
+    -------
+    list of dict
+        One record per comparison: the exact McNemar test and a paired t interval on the loss.
+    """
     cells = (
         {c.id: c.describe() for c in study.cells} if isinstance(study, Study) else {c["id"]: c for c in study["cells"]}
     )
@@ -89,7 +119,20 @@ def paired_records(study: Study | dict, rows: dict[str, dict[str, np.ndarray]]) 
 
 
 def store_records(root: str | Path) -> tuple[list[dict], list[dict]]:
-    """Records of the complete cells of the store at ``root`` (in table order) and its paired tests."""
+    """Records of the complete cells of the store at ``root`` (in table order) and its paired tests.
+
+    Parameters
+    ----------
+    root : str or Path
+        The store.
+
+    Returns
+    -------
+    records : list of dict
+        One per complete cell (:func:`cell_record`).
+    paired : list of dict
+        The paired tests (:func:`paired_records`).
+    """
     from pmsm.store import Store
 
     store = Store.open(root)
@@ -107,6 +150,18 @@ def open_study(root: str | Path, *, partial: bool = False):
 
     With ``partial`` the finished chunks of incomplete cells are included too. Attributes: the study's
     name, seed, q and the manifest (JSON).
+
+    Parameters
+    ----------
+    root : str or Path
+        The store.
+    partial : bool
+        Include the finished chunks of incomplete cells.
+
+    Returns
+    -------
+    xarray.Dataset
+        One variable per per-run column, NaN where a cell has no such run.
     """
     import xarray as xr
 
@@ -173,7 +228,20 @@ def export_netcdf(root: str | Path, path: str | Path) -> Path:
     """Write :func:`open_study` to a netCDF file (netCDF3 through scipy: no HDF5 library needed).
 
     ``ValueError`` (one line, nothing written) for a store with no complete cell, and for one whose variables
-    would exceed what netCDF3 can hold (:data:`NETCDF_MAX_VALUES` values each)."""
+    would exceed what netCDF3 can hold (:data:`NETCDF_MAX_VALUES` values each).
+
+    Parameters
+    ----------
+    root : str or Path
+        The store.
+    path : str or Path
+        The netCDF file, written atomically.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     from pmsm.io import atomic_path
     from pmsm.store import Store
 
