@@ -20,6 +20,7 @@ import inspect
 import pkgutil
 import re
 import textwrap
+import typing
 import warnings
 
 from numpydoc.docscrape import ClassDoc, FunctionDoc
@@ -150,6 +151,24 @@ def _parse(kind, obj) -> tuple[object | None, str | None]:
             return None, f"numpydoc cannot parse the docstring ({e})"
 
 
+def _option_help(fn) -> dict[str, tuple[str, str]]:
+    """A command's parameters documented where its user reads them: ``Annotated[..., typer.Option(help=...)]``.
+
+    A typer command's docstring is its ``--help`` text, so its options are not repeated in a Parameters section.
+    """
+    try:
+        hints = typing.get_type_hints(fn, include_extras=True)
+    except Exception:  # an annotation that does not evaluate here: no typer options
+        return {}
+    out = {}
+    for name, hint in hints.items():
+        for meta in getattr(hint, "__metadata__", ()):
+            text = getattr(meta, "help", None)
+            if isinstance(text, str) and text.strip():
+                out[name] = ("", text)
+    return out
+
+
 def _check_function(fn, strict: bool, method: bool = False) -> list[str]:
     if not (fn.__doc__ or "").strip():
         return ["no docstring"]
@@ -159,7 +178,7 @@ def _check_function(fn, strict: bool, method: bool = False) -> list[str]:
     problems = []
     if not doc["Summary"]:
         problems.append("no summary")
-    documented = _documented(doc["Parameters"]) | _documented(doc["Other Parameters"])
+    documented = _documented(doc["Parameters"]) | _documented(doc["Other Parameters"]) | _option_help(fn)
     params = list(inspect.signature(fn).parameters.values())
     if method and params and params[0].name in ("self", "cls"):
         params = params[1:]

@@ -66,12 +66,33 @@ SESSION = _Session()
 
 
 def fail(msg: str) -> None:
+    """Stop the command with one line on stderr and exit code 2 (:class:`UserError`, caught by :func:`main`).
+
+    Parameters
+    ----------
+    msg : str
+        What is wrong and how to mend it.
+    """
     raise UserError(msg)
 
 
 def command(name: str, target: typer.Typer | None = None) -> Callable:
-    """``app.command(name)`` (or ``target``'s) whose Ctrl-C becomes :class:`CommandInterruptedError` (one line in
-    :func:`main`); a ``KeyboardInterrupt`` that carries ``kept`` (a study's) says what was kept."""
+    """``app.command(name)`` (or ``target``'s) whose Ctrl-C becomes :class:`CommandInterruptedError`.
+
+    One line in :func:`main`; a ``KeyboardInterrupt`` that carries ``kept`` (a study's) says what was kept.
+
+    Parameters
+    ----------
+    name : str
+        The command's name.
+    target : typer.Typer, optional
+        The app to register it in (default the ``pmsm`` app).
+
+    Returns
+    -------
+    callable
+        The decorator.
+    """
 
     def register(fn: Callable) -> Callable:
         @functools.wraps(fn)
@@ -117,7 +138,26 @@ def _registries() -> dict[str, Any]:
 
 
 def parse_names(value: str, what: str, *, flag: str, many: bool = True, allow_all: bool = False) -> list[str]:
-    """Names from ``--flag a,b`` checked against the registry of ``what`` (close names suggested)."""
+    """Names from ``--flag a,b`` checked against the registry of ``what`` (close names suggested).
+
+    Parameters
+    ----------
+    value : str
+        The option's text.
+    what : str
+        ``scenario``, ``estimator``, ``controller`` or ``plant``: which registry.
+    flag : str
+        The option, for the messages.
+    many : bool
+        Allow a comma-separated list.
+    allow_all : bool
+        Accept ``all``: every registered name.
+
+    Returns
+    -------
+    list of str
+        The names (for scenarios: library names or scenario-file paths).
+    """
     from pmsm.registry import unknown_name
 
     table = _registries()[what]
@@ -178,6 +218,22 @@ def parse_values(flag: str, text: str, kind: type, *, many: bool) -> list[float 
     """The number(s) of ``--flag text``: one, or comma-separated when ``many`` (``pmsm tune``'s grids).
 
     Integers must be written as integers (``--h 2.5`` is refused, never truncated).
+
+    Parameters
+    ----------
+    flag : str
+        The option, for the messages.
+    text : str
+        The option's text.
+    kind : type
+        ``int`` or ``float``.
+    many : bool
+        Allow a comma-separated list.
+
+    Returns
+    -------
+    list of float or int
+        The values.
     """
     items = [x.strip() for x in text.split(",")]
     shape = "comma-separated numbers" if many else "one number"
@@ -893,6 +949,11 @@ def main(argv: list[str] | None = None) -> None:
 
     Click's exceptions are recognised by their interface (``format_message``, ``exit_code``) because typer
     releases differ in whether they vendor click.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
     """
     command_ = typer.main.get_command(app)
     args = sys.argv[1:] if argv is None else list(argv)

@@ -249,6 +249,12 @@ def report_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``study`` and ``report`` to the ``pmsm`` app."""
+    """Add ``study`` and ``report`` to the ``pmsm`` app.
+
+    Parameters
+    ----------
+    app : typer.Typer
+        The ``pmsm`` app.
+    """
     app.add_typer(study_app, name="study")
     command("report", app)(report_cmd)

@@ -39,7 +39,13 @@ MAX_WORKERS = 256  # LocalCluster processes of --scheduler dask
 
 
 class StudyInterruptedError(KeyboardInterrupt):
-    """Ctrl-C during a study; ``kept`` says what the store holds (the CLI prints it in its one line)."""
+    """Ctrl-C during a study; ``kept`` says what the store holds (the CLI prints it in its one line).
+
+    Parameters
+    ----------
+    kept : str
+        What the store holds, e.g. the chunks finished so far and how to resume.
+    """
 
     def __init__(self, kept: str) -> None:
         super().__init__(kept)
@@ -48,7 +54,31 @@ class StudyInterruptedError(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class ChunkTask:
-    """Runs ``lo .. hi-1`` of one cell: everything a worker needs, nothing it must look up but plug-in names."""
+    """Runs ``lo .. hi-1`` of one cell: everything a worker needs, nothing it must look up but plug-in names.
+
+    Attributes
+    ----------
+    cell_id : str
+        The cell's id in the store.
+    lo, hi : int
+        The runs, ``lo`` included, ``hi`` not.
+    scenario : Scenario
+        The scenario itself (a worker may not have its file).
+    estimator, controller : str
+        The plug-ins' names.
+    plant : str or None
+        The truth's plant, overriding the scenario's.
+    estimator_options, controller_options : dict
+        The plug-ins' options.
+    horizon_s : float or None
+        Horizon of each run [s]; None: the scenario's.
+    seed : int
+        The study seed.
+    q : float
+        Input weight of the loss ``L = J_omega + q J_u`` [(rad/s)^2/V^2].
+    config : DriveConfig
+        The drive.
+    """
 
     cell_id: str
     lo: int
@@ -66,7 +96,22 @@ class ChunkTask:
 
 
 def run_chunk(task: ChunkTask, threads: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
-    """Run one chunk (on any machine): its per-run rows and metadata (compute time, horizon, plant, version)."""
+    """Run one chunk (on any machine): its per-run rows and metadata (compute time, horizon, plant, version).
+
+    Parameters
+    ----------
+    task : ChunkTask
+        The chunk.
+    threads : int, optional
+        Threads for its runs (default: all cores).
+
+    Returns
+    -------
+    rows : dict of str to ndarray
+        The per-run columns.
+    meta : dict
+        Compute time [s], horizon, plant and the pmsm version, checked when the result is stored.
+    """
     import pmsm
     from pmsm.simulation import run_study
 
@@ -114,7 +159,20 @@ def tasks_of(study: Study, cell_id: str, chunks: list[tuple[int, int]]) -> list[
 
 
 def limit_runs(study: Study, first_runs: int) -> Study:
-    """The same study on the first ``first_runs`` runs of every cell (a quick look, or a check of stored rows)."""
+    """The same study on the first ``first_runs`` runs of every cell (a quick look, or a check of stored rows).
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+    first_runs : int
+        Runs kept per cell.
+
+    Returns
+    -------
+    Study
+        A copy with every cell's run count at most ``first_runs``.
+    """
     if first_runs < 1:
         raise ValueError(f"--first-runs must be >= 1, got {first_runs}")
     cells = tuple(replace(c, runs=min(c.runs, first_runs)) for c in study.cells)
@@ -122,9 +180,22 @@ def limit_runs(study: Study, first_runs: int) -> Study:
 
 
 def check_run(study: Study, scheduler: str, workers: int | None, threads: int | None) -> None:
-    """Everything about running ``study`` that can be refused before its store is created (one-line
-    ``ValueError``): the scheduler and its counts, the memory of a complete cell and of the tasks running at
-    once, the number of tasks (:data:`MAX_TASKS`), and a ``tcp://`` scheduler that refuses connections."""
+    """Everything about running ``study`` that can be refused before its store is created (one-line ``ValueError``).
+
+    The scheduler and its counts, the memory of a complete cell and of the tasks running at once, the number
+    of tasks (:data:`MAX_TASKS`), and a ``tcp://`` scheduler that refuses connections.
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+    scheduler : str
+        ``local``, ``dask`` or ``tcp://HOST:PORT``.
+    workers : int, optional
+        Worker processes (``dask``).
+    threads : int, optional
+        Threads per chunk (``local``).
+    """
     from pmsm.schedulers import check_scheduler
     from pmsm.simulation import check_memory, horizon_steps, profile_memory, study_memory
 
@@ -180,6 +251,22 @@ def _reach(address: str) -> None:
 
 @dataclass
 class StudyRun:
+    """What :func:`run_study_file` returns.
+
+    Attributes
+    ----------
+    root : Path
+        The store.
+    records : list of dict
+        One record per cell (:func:`pmsm.results.cell_record`).
+    paired : list of dict
+        The paired tests.
+    runs_computed : int
+        Runs computed by this call (a resumed study computes only the missing ones).
+    wall_s : float
+        Wall-clock time of the call [s].
+    """
+
     root: Path
     records: list[dict]
     paired: list[dict]
@@ -188,8 +275,20 @@ class StudyRun:
 
 
 def study_progress(stream=None):
-    """The one progress line of a study (stderr, :class:`pmsm.console.Progress`): runs done of all, elapsed
-    time and the time left; it ends at 100% (a finished line, not a stale one)."""
+    """The one progress line of a study (stderr, :class:`pmsm.console.Progress`).
+
+    Runs done of all, elapsed time and the time left; it ends at 100% (a finished line, not a stale one).
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Where the line goes (default stderr).
+
+    Returns
+    -------
+    Progress
+        The line, to ``start`` and ``update`` in runs.
+    """
     from pmsm.console import Progress
 
     return Progress(stream)
@@ -208,7 +307,29 @@ def run_study_file(
 ) -> StudyRun:
     """Run (or resume) ``study`` into the store at ``out``; returns the records of its cells and paired tests.
 
-    ``on_chunk(task)`` is called after each chunk is stored (tests use it to interrupt a study part-way).
+    Parameters
+    ----------
+    study : Study
+        The study (:func:`pmsm.studyfile.load_study`).
+    out : str or Path
+        The store's folder; an existing store of the same study is resumed, its finished chunks kept.
+    scheduler : str
+        Where the chunks run (:func:`pmsm.schedulers.scheduler`).
+    workers : int, optional
+        Worker processes (``dask``).
+    threads : int, optional
+        Threads per chunk (``local``).
+    force : bool
+        Replace a folder holding another study or foreign results.
+    progress : bool
+        Show the progress line on stderr.
+    on_chunk : callable, optional
+        ``on_chunk(task)`` after each chunk is stored (tests use it to interrupt a study part-way).
+
+    Returns
+    -------
+    StudyRun
+        The store, its records and paired tests, and what this call computed.
     """
     import pmsm
     from pmsm.analyses import run_analysis
