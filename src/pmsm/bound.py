@@ -101,6 +101,16 @@ def information_weight(Q: np.ndarray) -> np.ndarray:
     ``diag(1/Q_00, 1/Q_11, 1/Q_22)``; ``Q_33 = 0`` (an exact angle model) is allowed. Raises ``ValueError``
     when that complement is not positive definite: a noise-free row whose Jacobian varies would carry
     unbounded information, and the bound degenerates.
+
+    Parameters
+    ----------
+    Q : ndarray
+        Process noise, shape (4, 4).
+
+    Returns
+    -------
+    ndarray
+        ``W``, shape (3, 3).
     """
     Q = check_covariance(Q, 4, "Q", definite=False)
     s = slice(0, N_ROWS)
@@ -163,7 +173,20 @@ def _kalman_params(Q: np.ndarray, R: np.ndarray) -> EKFParams:
 
 
 def initial_bound(P0: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """``B_0``: the prior ``P0`` updated with ``y_0 = C x_0 + v_0`` (the EKF's Joseph update)."""
+    """``B_0``: the prior ``P0`` updated with ``y_0 = C x_0 + v_0`` (the EKF's Joseph update).
+
+    Parameters
+    ----------
+    P0 : ndarray
+        The prior covariance, shape (4, 4).
+    R : ndarray
+        Sensor noise, shape (2, 2) [A^2].
+
+    Returns
+    -------
+    ndarray
+        ``B_0``, shape (4, 4).
+    """
     B0 = np.array(check_covariance(P0, 4, "P0", definite=False))
     ws = (np.empty(4), np.empty((4, 4)), np.empty((4, 2)))
     ekf_update(_kalman_params(np.zeros((4, 4)), R), np.zeros(4), B0, ws, np.zeros(2))
@@ -174,7 +197,26 @@ def crb_recursion(A_bar: np.ndarray, V: np.ndarray, Q: np.ndarray, R: np.ndarray
     """The bound ``B_t`` for ``t = 0..N`` (``(N+1, 4, 4)``) from ``B_0``, the mean Jacobians ``A_bar`` (N, 4, 4)
     and the Jacobians' spread ``V`` (N, 4, 4), in covariance form (module docstring): neither ``Q`` nor ``B``
     is inverted, so a singular ``Q`` or ``P0`` is fine. With ``V = 0`` this is the Kalman filter's covariance
-    recursion for the linear model ``x_{t+1} = A_bar_t x_t + w_t``."""
+    recursion for the linear model ``x_{t+1} = A_bar_t x_t + w_t``.
+
+    Parameters
+    ----------
+    A_bar : ndarray
+        Mean Jacobians, shape (N, 4, 4).
+    V : ndarray
+        The Jacobians' spread (:func:`spread_information`), shape (N, 4, 4).
+    Q : ndarray
+        Process noise, shape (4, 4) [A^2, A^2, (rad/s)^2, rad^2 on the diagonal].
+    R : ndarray
+        Sensor noise, shape (2, 2) [A^2].
+    B0 : ndarray
+        The bound at t = 0 (:func:`initial_bound`).
+
+    Returns
+    -------
+    ndarray
+        ``B_t``, shape (N + 1, 4, 4).
+    """
     A_bar = np.ascontiguousarray(A_bar, dtype=float)
     V = np.ascontiguousarray(V, dtype=float)
     if A_bar.ndim != 3 or A_bar.shape[1:] != (4, 4) or V.shape != A_bar.shape:
@@ -291,7 +333,22 @@ class _Moments:
 def spread_information(A_cov: np.ndarray, W: np.ndarray, entries: tuple = VARYING) -> np.ndarray:
     """``V_t = E[(A_t - A_bar_t)' Q^-1 (A_t - A_bar_t)]`` (N, 4, 4) from the covariance ``A_cov`` (N, 7, 7) of the
     entries :data:`VARYING` of ``A_t`` and ``W`` (:func:`information_weight`); only the spread of ``entries`` is
-    counted (all by default; a subset shows which entries the bound's extra information comes from)."""
+    counted (all by default; a subset shows which entries the bound's extra information comes from).
+
+    Parameters
+    ----------
+    A_cov : ndarray
+        Covariance of the varying entries of ``A_t``, shape (N, 7, 7).
+    W : ndarray
+        :func:`information_weight`, shape (3, 3).
+    entries : tuple of (int, int)
+        The entries whose spread counts.
+
+    Returns
+    -------
+    ndarray
+        ``V_t``, shape (N, 4, 4).
+    """
     keep = np.array([e in entries for e in VARYING], dtype=float)
     E = np.eye(4)[_COL]  # entry p sits in column _COL[p] of A, row _ROW[p]
     return np.einsum("pi,tpq,qj->tij", E, A_cov * (W[np.ix_(_ROW, _ROW)] * np.outer(keep, keep)), E)
@@ -336,6 +393,41 @@ class BoundResult:
     along every trajectory reaches; the bound lies below it because it averages the information
     ``E[A' Q^-1 A]`` over the runs, not the covariance (docs/bound.md). All are over the ``used`` runs that
     did not diverge; ``per_run`` holds the engine's per-run metrics of all runs.
+
+    Attributes
+    ----------
+    scenario, controller, estimator : str
+        The study's names.
+    runs : int
+        Runs simulated.
+    seed : int
+        The study seed.
+    horizon_s : float
+        Horizon [s].
+    dt : float
+        Sampling period [s].
+    model_is_truth : bool
+        False: the plant differs from model (3)/(4), and the bound is the model's.
+    B : ndarray
+        The bound, shape (N + 1, 4, 4) [A^2, (rad/s)^2, rad^2 on the diagonal].
+    mse : ndarray
+        The loop estimator's mean squared error per state, shape (N + 1, 4).
+    riccati : ndarray
+        The diagnostic Kalman variances, shape (N + 1, 4).
+    A_bar : ndarray
+        ``E[A_t]``, shape (N, 4, 4): the recursion's inputs, so it can be rerun (:func:`crb_recursion`).
+    A_cov : ndarray
+        The covariance of the entries :data:`VARYING` of ``A_t`` over the runs, shape (N, 7, 7).
+    V : ndarray
+        ``E[(A_t - A_bar_t)' Q^-1 (A_t - A_bar_t)]``, shape (N, 4, 4) (:func:`spread_information`).
+    B0 : ndarray
+        The prior updated with ``y_0``, shape (4, 4).
+    used : int
+        Runs that did not diverge.
+    per_run : dict of str to ndarray
+        The engine's per-run metrics of all runs.
+    figures, figures_se : dict of str to float
+        Time-averaged figures and their jackknife standard errors over the run groups.
     """
 
     scenario: str
@@ -360,10 +452,17 @@ class BoundResult:
 
     @property
     def t(self) -> np.ndarray:
+        """The sample times ``0, dt, .., N dt`` [s]."""
         return np.arange(self.B.shape[0]) * self.dt
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The table ``pmsm bound`` writes: the bound's RMSE and variances over time, and the estimator's RMSE."""
+        """The table ``pmsm bound`` writes: the bound's RMSE and variances over time, and the estimator's RMSE.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Column name -> values over time (RMSE in [rad/s] and [rad], variances in their squares).
+        """
         cols = {
             "t": self.t,
             "rmse_omega_bound": np.sqrt(self.B[:, 2, 2]),
@@ -379,7 +478,13 @@ class BoundResult:
         return cols
 
     def summary(self) -> dict[str, object]:
-        """A flat record: the study's identity, the time-averaged figures with their jackknife standard errors."""
+        """A flat record: the study's identity, the time-averaged figures with their jackknife standard errors.
+
+        Returns
+        -------
+        dict
+            The record (JSON-able).
+        """
         rec: dict[str, object] = {
             "scenario": self.scenario, "controller": self.controller, "estimator": self.estimator,
             "runs": self.runs, "used_runs": self.used, "diverged": self.runs - self.used, "seed": self.seed,
@@ -413,6 +518,32 @@ def posterior_crb(
 
     The bound uses the nominal drive (``config``: the filters' model, its ``Q`` and ``R``) and the scenario's
     prior; the trajectories come from the scenario's truth. ``progress(done, runs)`` is called as runs finish.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        The scenario (a name, a file path, or the record).
+    controller, estimator : str
+        The loop's plug-ins; the estimator is measured against the bound.
+    runs : int
+        Monte Carlo runs.
+    seed : int
+        The study seed.
+    horizon_s : float, optional
+        Horizon [s]; default the scenario's.
+    config : DriveConfig, optional
+        The nominal drive (default the test system).
+    controller_options, estimator_options : dict, optional
+        The plug-ins' options.
+    threads : int, optional
+        Threads (default: all cores).
+    progress : callable, optional
+        ``progress(done, runs)``.
+
+    Returns
+    -------
+    BoundResult
+        The bound and the estimator's error on the same runs.
     """
     if not isinstance(runs, int | np.integer) or isinstance(runs, bool) or runs < 1:
         raise ValueError(f"runs must be a positive integer, got {runs!r}")

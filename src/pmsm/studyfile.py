@@ -82,7 +82,23 @@ class _File(BaseModel):
 
 @dataclass(frozen=True)
 class Cell:
-    """One cell of the grid: a (scenario, estimator, controller, option, plant) run over ``runs`` runs."""
+    """One cell of the grid: a (scenario, estimator, controller, option, plant) run over ``runs`` runs.
+
+    Attributes
+    ----------
+    scenario, estimator, controller : str
+        The names.
+    option : str
+        The name of the controller's option set (:data:`DEFAULT_OPTION` for none).
+    plant : str or None
+        The truth's plant; None: the scenario's.
+    estimator_options, controller_options : dict
+        The plug-ins' options.
+    runs : int
+        Monte Carlo runs.
+    plant_in_id : bool
+        Whether the plant is part of :attr:`id` (a study with several plants).
+    """
 
     scenario: str
     estimator: str
@@ -96,6 +112,7 @@ class Cell:
 
     @property
     def key(self) -> tuple[str, str, str, str, str | None]:
+        """The cell's identity in the grid: ``(scenario, estimator, controller, option, plant)``."""
         return (self.scenario, self.estimator, self.controller, self.option, self.plant)
 
     @property
@@ -110,11 +127,19 @@ class Cell:
 
     @property
     def label(self) -> str:
+        """How tables and messages name the cell: ``scenario controller/estimator [option] on plant``."""
         opt = "" if self.option == DEFAULT_OPTION else f" [{self.option}]"
         plant = "" if self.plant is None else f" on {self.plant}"
         return f"{self.scenario} {self.controller}/{self.estimator}{opt}{plant}"
 
     def describe(self) -> dict[str, Any]:
+        """The cell as the manifest stores it.
+
+        Returns
+        -------
+        dict
+            Its id, names, options and run count (JSON-able).
+        """
         return {
             "id": self.id,
             "scenario": self.scenario,
@@ -134,7 +159,37 @@ def _safe(text: str) -> str:
 
 @dataclass(frozen=True)
 class Study:
-    """A resolved study: its cells in table order, the paired comparisons and the analyses to run."""
+    """A resolved study: its cells in table order, the paired comparisons and the analyses to run.
+
+    Attributes
+    ----------
+    name, description : str
+        The study's name and one-line description.
+    seed : int
+        The study seed: run i of every cell sees the noise of ``(seed, i)``.
+    q : float
+        Input weight of the loss ``L = J_omega + q J_u`` [(rad/s)^2/V^2].
+    horizon_s : float or None
+        Horizon of each run [s]; None: each scenario's.
+    chunk_runs : int
+        Runs per task (fixed by the study, so the stored chunks do not depend on the scheduler).
+    config : DriveConfig
+        The drive.
+    scenarios : dict of str to Scenario
+        By name, in file order.
+    scenario_sources : dict of str to dict
+        Name -> ``{"given", "path", "sha256", "text"}`` of a scenario file (what the manifest keeps).
+    cells : tuple of Cell
+        The grid, in table order.
+    paired : tuple of (str, str)
+        ``(cell id, reference cell id)`` comparisons.
+    analyses : tuple of dict
+        The checked ``[[analysis]]`` entries.
+    file_text : str
+        The study file's text, kept in the store.
+    file_path : str or None
+        Where it was read from.
+    """
 
     name: str
     description: str
@@ -152,17 +207,46 @@ class Study:
     file_path: str | None = None
 
     def chunks(self, cell: Cell) -> list[tuple[int, int]]:
-        """The tasks of a cell: run ranges ``[lo, hi)`` of ``chunk_runs`` runs (fixed by the study alone)."""
+        """The tasks of a cell: run ranges ``[lo, hi)`` of ``chunk_runs`` runs (fixed by the study alone).
+
+        Parameters
+        ----------
+        cell : Cell
+            The cell.
+
+        Returns
+        -------
+        list of (int, int)
+            The run ranges.
+        """
         return [(lo, min(lo + self.chunk_runs, cell.runs)) for lo in range(0, cell.runs, self.chunk_runs)]
 
     def cell(self, cell_id: str) -> Cell:
+        """The cell whose :attr:`Cell.id` is ``cell_id`` (``KeyError`` if none).
+
+        Parameters
+        ----------
+        cell_id : str
+            The id.
+
+        Returns
+        -------
+        Cell
+            The cell.
+        """
         for c in self.cells:
             if c.id == cell_id:
                 return c
         raise KeyError(cell_id)
 
     def canonical(self) -> dict[str, Any]:
-        """Everything that fixes the numbers (not comments or layout): equal for equal studies."""
+        """Everything that fixes the numbers (not comments or layout): equal for equal studies.
+
+        Returns
+        -------
+        dict
+            JSON-able; its hash is :attr:`sha256`.
+        """
         return {
             "name": self.name,
             "seed": self.seed,
@@ -178,10 +262,12 @@ class Study:
 
     @property
     def sha256(self) -> str:
+        """The study's identity: :func:`study_hash` of :meth:`canonical` (a store resumes only its own study)."""
         return study_hash(self.canonical())
 
     @property
     def total_runs(self) -> int:
+        """Runs over all cells."""
         return sum(c.runs for c in self.cells)
 
 
@@ -194,7 +280,18 @@ def study_hash(canonical: dict[str, Any]) -> str:
     A scenario file counts by its content (``sha256``), not by where it lies: the absolute ``path`` and the
     ``text`` the manifest keeps (to replay from; the text is what ``sha256`` is the digest of) are left out, so a
     study moved with its files, or run from another checkout, is the same study and resumes, and a store
-    written before the text was kept keeps its hash."""
+    written before the text was kept keeps its hash.
+
+    Parameters
+    ----------
+    canonical : dict
+        :meth:`Study.canonical`, or the same read back from a manifest.
+
+    Returns
+    -------
+    str
+        The SHA-256 digest, hex.
+    """
     sources = canonical.get("scenarios") or {}
     if any(isinstance(v, dict) and _UNHASHED & set(v) for v in sources.values()):
         canonical = {
@@ -233,7 +330,18 @@ def _validation_line(err: ValidationError, allowed: list[str]) -> str:
 
 
 def load_study(path: str | Path) -> Study:
-    """Read and resolve the study file at ``path`` (``ValueError``, one line naming the key, if it is wrong)."""
+    """Read and resolve the study file at ``path`` (``ValueError``, one line naming the key, if it is wrong).
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML study file.
+
+    Returns
+    -------
+    Study
+        The resolved study.
+    """
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -249,7 +357,20 @@ def load_study(path: str | Path) -> Study:
 
 
 def parse_study(text: str, path: str | Path | None = None) -> Study:
-    """Resolve a study from TOML ``text``; relative paths in it are taken from ``path``'s folder."""
+    """Resolve a study from TOML ``text``; relative paths in it are taken from ``path``'s folder.
+
+    Parameters
+    ----------
+    text : str
+        The study file's text.
+    path : str or Path, optional
+        Where it came from (messages, relative paths); None: the working folder.
+
+    Returns
+    -------
+    Study
+        The resolved study.
+    """
     where = str(path) if path is not None else "study"
     base = Path(path).resolve().parent if path is not None else Path.cwd()
     try:
@@ -525,7 +646,34 @@ def study_from_grid(
     config: DriveConfig | None = None,
     name: str = "compare",
 ) -> Study:
-    """The study ``pmsm compare`` runs (its command line as a grid), validated like a study file."""
+    """The study ``pmsm compare`` runs (its command line as a grid), validated like a study file.
+
+    Parameters
+    ----------
+    scenarios, estimators : list of str
+        The names.
+    controllers : list of (str, dict)
+        Each controller with its options.
+    runs : int
+        Monte Carlo runs per cell.
+    horizon_s : float or None
+        Horizon of each run [s]; None: each scenario's.
+    seed : int
+        The study seed.
+    q : float
+        Input weight of the loss ``L = J_omega + q J_u`` [(rad/s)^2/V^2].
+    plant : str, optional
+        The truth's plant for every cell.
+    config : DriveConfig, optional
+        The drive (default the test system).
+    name : str
+        The study's name.
+
+    Returns
+    -------
+    Study
+        The resolved study.
+    """
     # the messages of run_study, which the command line has always given
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
