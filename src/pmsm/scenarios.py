@@ -82,8 +82,16 @@ _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, strict=Tr
 
 
 class Profile(BaseModel):
-    """A signal piecewise linear through ``[t, value]`` points: held before the first and after the last;
-    two points with the same ``t`` make a jump (the second value holds from ``t`` on)."""
+    """A signal piecewise linear through ``[t, value]`` points: held before the first and after the last.
+
+    Two points with the same ``t`` make a jump (the second value holds from ``t`` on).
+
+    Attributes
+    ----------
+    points : list of [float, float]
+        ``[t, value]`` pairs, ``t`` [s] not decreasing; the value in the signal's unit (the request [rad/s],
+        the load [N m]).
+    """
 
     model_config = _STRICT
 
@@ -107,10 +115,35 @@ class Profile(BaseModel):
 
     @classmethod
     def constant(cls, value: float) -> Profile:
+        """The profile that holds ``value`` from t = 0.
+
+        Parameters
+        ----------
+        value : float
+            The value, in the signal's unit.
+
+        Returns
+        -------
+        Profile
+            One point, ``[0, value]``.
+        """
         return cls(points=[[0.0, float(value)]])
 
     def sample(self, n: int, dt: float) -> np.ndarray:
-        """The values at ``t_k = k dt`` for ``k = 0 .. n-1`` (a jump at ``t_k`` takes the later value)."""
+        """The values at ``t_k = k dt`` for ``k = 0 .. n-1`` (a jump at ``t_k`` takes the later value).
+
+        Parameters
+        ----------
+        n : int
+            Samples.
+        dt : float
+            Sampling period [s].
+
+        Returns
+        -------
+        ndarray
+            The values, shape (n,).
+        """
         ts = np.array([p[0] for p in self.points])
         vs = np.array([p[1] for p in self.points])
         tk = np.arange(n) * dt
@@ -126,11 +159,20 @@ class Profile(BaseModel):
 
     @property
     def is_constant(self) -> bool:
+        """Whether every point has the same value (a constant signal)."""
         return all(v == self.points[0][1] for _, v in self.points)
 
 
 class Prior(BaseModel):
-    """``x(0|0)``: the mean ``x0 = [i_alpha, i_beta, omega, theta]`` and covariance ``P0`` (PSD)."""
+    """``x(0|0)``: the mean ``x0 = [i_alpha, i_beta, omega, theta]`` and covariance ``P0`` (PSD).
+
+    Attributes
+    ----------
+    x0 : list of float
+        The prior mean [A, A, rad/s, rad].
+    P0 : list of list of float
+        The prior covariance, 4x4 (4 numbers: a diagonal) [A^2, A^2, (rad/s)^2, rad^2 on the diagonal].
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -191,6 +233,11 @@ class Compensation(BaseModel):
     (near zero current the true sign is unknown within the noise), pre-compensates the command with it
     (``precompensate``) and gives the estimator the voltage it expects to reach the motor, the command plus
     ``e_hat`` (:func:`pmsm.inverter.compensate`). The truth's own dead time (``truth.inverter``) may differ.
+
+    Attributes
+    ----------
+    precompensate : bool
+        Subtract the estimated error from the command (else the estimator is only told of it).
     """
 
     model_config = _STRICT
@@ -201,7 +248,13 @@ class Compensation(BaseModel):
 
 
 class Sensor(BaseModel):
-    """Current-sensor non-idealities: ``y = gain * i + offset + v``, then rounded to the ADC step."""
+    """Current-sensor non-idealities: ``y = gain * i + offset + v``, then rounded to the ADC step.
+
+    Attributes
+    ----------
+    gain : list of float
+        Gain on i_alpha, i_beta [-].
+    """
 
     model_config = _STRICT
 
@@ -223,11 +276,25 @@ class Sensor(BaseModel):
 
     @property
     def ideal(self) -> bool:
+        """Whether the sensor adds nothing to the seed's ``y = i + v``."""
         return self.offset == [0.0, 0.0] and self.gain == [1.0, 1.0] and self.quantization == 0.0
 
 
 class Truth(BaseModel):
-    """The plant a scenario runs on; the estimators and controllers keep the nominal drive."""
+    """The plant a scenario runs on; the estimators and controllers keep the nominal drive.
+
+    Attributes
+    ----------
+    plant : {"euler-ab", "salient-dq", "continuous"}
+        The plant's model (:data:`pmsm.registry.PLANTS`).
+    motor : dict of str to float
+        Motor parameters that differ from the nominal drive's, by :class:`pmsm.params.MotorParams` name, in
+        its units (``Rs`` [ohm], ...); ``dt`` cannot differ.
+    inverter : Inverter
+        The inverter's dead time.
+    sensor : Sensor
+        The current sensor's non-idealities.
+    """
 
     model_config = _STRICT
 
@@ -262,6 +329,7 @@ class Truth(BaseModel):
 
     @property
     def ideal(self) -> bool:
+        """Whether the truth is the seed's: model (3), nominal parameters, no delay, dead time or sensor error."""
         return (
             self.plant == "euler-ab"
             and not self.motor
@@ -271,7 +339,18 @@ class Truth(BaseModel):
         )
 
     def plant_config(self, nominal: DriveConfig) -> DriveConfig:
-        """The nominal drive with this truth's motor parameters (validated as a whole)."""
+        """The nominal drive with this truth's motor parameters (validated as a whole).
+
+        Parameters
+        ----------
+        nominal : DriveConfig
+            The drive the estimators and controllers use.
+
+        Returns
+        -------
+        DriveConfig
+            The plant's drive (``nominal`` itself when the truth changes no motor parameter).
+        """
         if not self.motor:
             return nominal
         try:
@@ -284,7 +363,27 @@ class Truth(BaseModel):
 
 
 class Scenario(BaseModel):
-    """A test scenario (module docstring). ``x0`` and ``P0`` are available as arrays."""
+    """A test scenario (module docstring). ``x0`` and ``P0`` are available as arrays.
+
+    Attributes
+    ----------
+    name : str
+        The scenario's name (letters, digits, ``_.+-``).
+    description : str
+        One line for the listings.
+    horizon_s : float
+        Horizon of each run [s].
+    prior : Prior
+        The estimators' prior; the true initial state is drawn from it.
+    reference : Profile
+        The speed request ``omega_bar`` [rad/s] over time.
+    load : Profile
+        The load torque ``T_L`` [N m] on the plant over time.
+    truth : Truth
+        The plant and its non-idealities.
+    compensation : Compensation
+        The drive's dead-time compensation.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -318,10 +417,12 @@ class Scenario(BaseModel):
 
     @property
     def x0(self) -> np.ndarray:
+        """The prior mean as an array [A, A, rad/s, rad], shape (4,)."""
         return np.array(self.prior.x0, dtype=float)
 
     @property
     def P0(self) -> np.ndarray:
+        """The prior covariance as an array, shape (4, 4)."""
         return np.array(self.prior.P0, dtype=float)
 
     @property
@@ -339,7 +440,26 @@ class Scenario(BaseModel):
         omega_bar: float = 1.0015,
         horizon_s: float = 2.0,
     ) -> Scenario:
-        """A scenario with a constant request, no load and the ideal truth (the seed's kind)."""
+        """A scenario with a constant request, no load and the ideal truth (the seed's kind).
+
+        Parameters
+        ----------
+        name, description : str
+            As for :class:`Scenario`.
+        x0 : array_like
+            The prior mean [A, A, rad/s, rad].
+        P0 : array_like
+            The prior covariance (4x4, or its diagonal).
+        omega_bar : float
+            The constant speed request [rad/s].
+        horizon_s : float
+            Horizon [s].
+
+        Returns
+        -------
+        Scenario
+            The validated scenario.
+        """
         return cls(
             name=name,
             description=description,
@@ -367,7 +487,18 @@ def _first_error(e: ValidationError) -> str:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate one scenario file; raises :class:`ScenarioError` with a one-line message."""
+    """Read and validate one scenario file; raises :class:`ScenarioError` with a one-line message.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file.
+
+    Returns
+    -------
+    Scenario
+        The scenario.
+    """
     from pmsm.paths import not_utf8
 
     p = Path(path)
@@ -385,7 +516,20 @@ _STUDY_KEYS = {"scenarios", "estimators", "controllers", "plants", "runs", "pair
 
 
 def parse_scenario(text: str, where: str = "scenario") -> Scenario:
-    """The scenario in TOML ``text`` (``where`` names it in errors: a file, or a study store's copy of one)."""
+    """The scenario in TOML ``text`` (``where`` names it in errors: a file, or a study store's copy of one).
+
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    where : str
+        Its name in the messages.
+
+    Returns
+    -------
+    Scenario
+        The scenario.
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -418,7 +562,18 @@ def _library() -> dict[str, Scenario]:
 
 
 def scenario_names(group: str = "all") -> list[str]:
-    """Library names: ``all``, or ``seed`` (the seed's three scenarios, docs/model.md, 'Seed scenarios')."""
+    """Library names: ``all``, or ``seed`` (the seed's three scenarios, docs/model.md, 'Seed scenarios').
+
+    Parameters
+    ----------
+    group : {"all", "seed"}
+        Which names.
+
+    Returns
+    -------
+    list of str
+        The names, in library order.
+    """
     names = list(_library())
     if group == "seed":
         return [n for n in names if n.startswith("seed-")]
@@ -428,7 +583,18 @@ def scenario_names(group: str = "all") -> list[str]:
 
 
 def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
-    """A library scenario by name, or the scenario in a TOML file (a path ending in ``.toml``)."""
+    """A library scenario by name, or the scenario in a TOML file (a path ending in ``.toml``).
+
+    Parameters
+    ----------
+    name_or_path : str, Path or Scenario
+        The name, the file, or a scenario (returned as it is).
+
+    Returns
+    -------
+    Scenario
+        The scenario; :class:`ScenarioError` with one line for an unknown name or a bad file.
+    """
     if isinstance(name_or_path, Scenario):
         return name_or_path
     text = str(name_or_path)
