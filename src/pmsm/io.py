@@ -83,6 +83,17 @@ class RecordedDataError(ValueError):
     """A recorded data file cannot be used; the message is one line naming the file, the place and the fix.
 
     ``path``, ``column`` and ``row`` (1-based data row) repeat the place for programs; each may be ``None``.
+
+    Parameters
+    ----------
+    message : str
+        The message, made one line.
+    path : str, optional
+        The file.
+    column : str, optional
+        The column.
+    row : int, optional
+        The 1-based data row.
     """
 
     def __init__(self, message: str, *, path: str | None = None, column: str | None = None, row: int | None = None):
@@ -98,6 +109,17 @@ class Recorded:
 
     ``t`` (N,) in seconds, ``y`` (N, 2) = [i_alpha, i_beta], ``u`` (N, 2) = [u_alpha, u_beta], all float64.
     ``measured`` names the file's columns ``y`` came from (``y_alpha, y_beta`` in a simulated trajectory).
+
+    Attributes
+    ----------
+    t : ndarray
+        Sample times [s], shape (N,).
+    y : ndarray
+        Measured currents ``[i_alpha, i_beta]`` [A], shape (N, 2).
+    u : ndarray
+        Applied voltages ``[u_alpha, u_beta]`` [V], shape (N, 2).
+    measured : tuple of str
+        The file's columns ``y`` came from.
     """
 
     t: np.ndarray
@@ -131,6 +153,16 @@ def read_recorded(path: str | os.PathLike[str]) -> Recorded:
     :attr:`Recorded.measured` says which were used. A ``.mat`` file holds one vector variable per column, or a
     single struct with those fields.
     Raises :class:`RecordedDataError` (a ``ValueError``) with a one-line message otherwise.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    Recorded
+        The recording; :class:`RecordedDataError` with one line naming the place otherwise.
     """
     p = Path(path)
     name = str(p)
@@ -499,6 +531,17 @@ def check_time_step(rec: Recorded, dt: float, *, name: str = "recording", rtol: 
     in milliseconds) would be filtered wrongly without a word. Every spacing must lie within ``rtol`` of
     ``dt``; the message gives the median and the extreme spacings and the ways out (``--resample``,
     ``motor.dt`` in the configuration, or the unit of ``t``).
+
+    Parameters
+    ----------
+    rec : Recorded
+        The recording.
+    dt : float
+        The drive's sampling period [s].
+    name : str
+        How the messages name the recording.
+    rtol : float
+        Relative tolerance on each spacing [-].
     """
     steps = np.diff(rec.t)
     med = float(np.median(steps))
@@ -561,7 +604,22 @@ def resampled_rows(rec: Recorded, dt: float, *, name: str = "recording") -> int:
 
     Refused (``RecordedDataError``, one line with the numbers) when the grid would have more than
     :data:`MAX_RESAMPLE_FACTOR` rows per recorded row: the filter would run on interpolated values, not on data,
-    and the usual cause is a time column in milliseconds or microseconds (8 rows became 7,000,001, 437 MB)."""
+    and the usual cause is a time column in milliseconds or microseconds (8 rows became 7,000,001, 437 MB).
+
+    Parameters
+    ----------
+    rec : Recorded
+        The recording.
+    dt : float
+        The drive's sampling period [s].
+    name : str
+        How the messages name the recording.
+
+    Returns
+    -------
+    int
+        Rows of the grid.
+    """
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
     n = int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
@@ -593,6 +651,18 @@ def resample(rec: Recorded, dt: float) -> Recorded:
     last voltage applied at or before it; the measured currents are samples, so they are interpolated. Linear
     interpolation averages neighbouring samples, which lowers their noise: the filter's ``R`` then overstates
     it (the estimate is conservative, not wrong).
+
+    Parameters
+    ----------
+    rec : Recorded
+        The recording.
+    dt : float
+        The drive's sampling period [s].
+
+    Returns
+    -------
+    Recorded
+        The recording on the grid.
     """
     n = resampled_rows(rec, dt)
     span = float(rec.t[-1] - rec.t[0])
@@ -611,6 +681,16 @@ def read_memory(path: str | os.PathLike[str]) -> int:
     CSV cells of the five used columns are held as Python strings (about 80 bytes each) before conversion; the
     row count is estimated from the first 64 KiB. Parquet's row count is in its footer. A ``.mat`` file is
     loaded whole.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    int
+        The estimate [bytes].
     """
     p = Path(path)
     if not p.is_file():
@@ -668,6 +748,16 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
     writer's to finish, and anything else in the folder (a user's file, another program's temporary) is not ours.
     Called by every atomic write, so the next command that writes into a folder clears what a killed one left
     there; a file of a killed writer can be hundreds of MB and is hidden (its name starts with a dot).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The folder.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
     """
     removed: list[Path] = []
     host = _host_tag()
@@ -696,7 +786,20 @@ class WriteError(OSError):
 def write_error(path: str | os.PathLike[str], exc: BaseException) -> WriteError:
     """``exc`` (an ``OSError`` or pyarrow's error from writing ``path``) as a :class:`WriteError` whose one line
     names ``path`` (not its temporary), the reason and what to do; errors of a full disk or a read-only folder
-    otherwise name no file at all (``No space left on device``) or pyarrow's internals."""
+    otherwise name no file at all (``No space left on device``) or pyarrow's internals.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file that was being written.
+    exc : BaseException
+        What the write raised.
+
+    Returns
+    -------
+    WriteError
+        The error to raise.
+    """
     from pmsm.paths import write_mend
 
     err = getattr(exc, "errno", None)
@@ -725,6 +828,16 @@ def _atomic(path: Path) -> Iterator[Path]:
     The temporary's name carries this host and process (:data:`_TEMP`), so that a later write into the folder can
     tell a killed writer's leftover from a running writer's file (:func:`remove_stale_temporaries`, called here).
     An ``OSError`` (or pyarrow's error) of the write becomes a :class:`WriteError` naming ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+
+    Yields
+    ------
+    Path
+        The temporary to write to.
     """
     path = Path(path)
     try:
@@ -822,6 +935,13 @@ def write_table(path: str | os.PathLike[str], columns: Mapping[str, Any]) -> Non
     so column names must be MATLAB identifiers. Parent folders are created. The file is written to a temporary
     file in the same folder and then renamed over ``path``, so an interruption leaves either the old file or
     the new one, never half of one.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file; its extension picks the format.
+    columns : mapping of str to array_like
+        Name -> 1-D values, equal lengths.
     """
     p = Path(path)
     ext = p.suffix.lower()
@@ -869,6 +989,13 @@ class ParquetSink:
 
     The schema (names and types) is fixed by the first :meth:`write`; later chunks must have the same names and
     are cast to those types. One writer per path; not thread-safe.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The ``.parquet`` file to write.
+    resume : bool
+        Append to the parts an earlier, interrupted sink left (else they are refused, to be recovered first).
     """
 
     def __init__(self, path: str | os.PathLike[str], *, resume: bool = False) -> None:
@@ -898,7 +1025,13 @@ class ParquetSink:
         return self._schema
 
     def write(self, rows: Mapping[str, Any]) -> None:
-        """Append ``rows`` (name -> 1-D array, equal lengths) as one row group, durably, before returning."""
+        """Append ``rows`` (name -> 1-D array, equal lengths) as one row group, durably, before returning.
+
+        Parameters
+        ----------
+        rows : mapping of str to array_like
+            The columns of the chunk; the first chunk fixes the schema.
+        """
         if self._closed:
             raise ValueError(f"{self.path}: the sink is closed")
         table = _table(_columns(rows, "rows"))
@@ -930,6 +1063,11 @@ class ParquetSink:
         """Merge the chunks into :attr:`path` and remove the parts folder; returns the path (``None`` if no chunk).
 
         Idempotent. With a schema but no rows an empty table with that schema is written.
+
+        Returns
+        -------
+        Path or None
+            :attr:`path`, or None where no chunk (and no schema) was written.
         """
         if self._closed:
             return self.path if self.path.exists() else None
@@ -965,6 +1103,16 @@ def recover_parts(path: str | os.PathLike[str]) -> Path | None:
 
     Returns ``path``, or ``None`` if there was nothing to recover. Safe to repeat: the merge rewrites ``path``
     from the parts, and the parts folder is removed only after the merged file is in place.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    Path or None
+        ``path``, or None if there was nothing to recover.
     """
     sink = ParquetSink(path, resume=True)
     if sink.schema is None:
