@@ -53,11 +53,24 @@ _ANALYSIS = re.compile(r"^\d+-[\w-]+\.json$")  # analysis/<k>-<kind>.json
 
 
 def now() -> str:
+    """The current time, UTC, to the second, as the manifest records it.
+
+    Returns
+    -------
+    str
+        ISO 8601, e.g. ``2026-01-01T12:00:00+00:00``.
+    """
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
 def git_commit() -> str | None:
-    """The commit of the git checkout that holds the running ``pmsm`` package (``+dirty`` if modified)."""
+    """The commit of the git checkout that holds the running ``pmsm`` package (``+dirty`` if modified).
+
+    Returns
+    -------
+    str or None
+        The commit hash, or None outside a git checkout (an installed package).
+    """
     src = Path(__file__).resolve().parent
     try:
         head = subprocess.run(
@@ -206,7 +219,15 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 class Store:
-    """A study's results folder (see the module docstring). Open it with :meth:`create` or :meth:`open`."""
+    """A study's results folder (see the module docstring). Open it with :meth:`create` or :meth:`open`.
+
+    Parameters
+    ----------
+    root : Path
+        The folder.
+    manifest : dict
+        Its manifest (the study, the cells, the invocations).
+    """
 
     def __init__(self, root: Path, manifest: dict) -> None:
         self.root = root
@@ -220,7 +241,20 @@ class Store:
     @staticmethod
     def read_manifest(root: str | Path, mend: str = "use another folder or --force") -> dict | None:
         """The manifest of ``root`` checked (None if there is none); ``mend`` ends the one-line error: a run can
-        replace a damaged store, a reader cannot."""
+        replace a damaged store, a reader cannot.
+
+        Parameters
+        ----------
+        root : str or Path
+            The folder.
+        mend : str
+            What to do, ending the message.
+
+        Returns
+        -------
+        dict or None
+            The manifest.
+        """
         p = Path(root) / "manifest.json"
         if not p.is_file():
             return None
@@ -237,7 +271,18 @@ class Store:
 
     @classmethod
     def open(cls, root: str | Path) -> Store:
-        """Open an existing store for reading (``ValueError`` if ``root`` holds none)."""
+        """Open an existing store for reading (``ValueError`` if ``root`` holds none).
+
+        Parameters
+        ----------
+        root : str or Path
+            The folder.
+
+        Returns
+        -------
+        Store
+            The store, not locked.
+        """
         root = Path(root)
         if root.is_file():
             raise ValueError(f"{root} is a file; give the --out folder of a study")
@@ -257,6 +302,20 @@ class Store:
         A folder holding another study, or results without a manifest, is refused unless ``force``, which
         removes what a store consists of (nothing else) and starts afresh; a folder inside another store is
         refused always (:func:`check_root`). :meth:`discard` undoes a new store that got no result.
+
+        Parameters
+        ----------
+        root : str or Path
+            The folder.
+        study : Study
+            The study to run.
+        force : bool
+            Replace another study's store, or results without a manifest.
+
+        Returns
+        -------
+        Store
+            The store, locked against a second run into it.
         """
         root = check_root(root)
         if root.exists() and not root.is_dir():
@@ -330,7 +389,13 @@ class Store:
         self._lock_fd = fd
 
     def is_running(self) -> bool:
-        """Whether a process holds the store's lock now (a study running into it)."""
+        """Whether a process holds the store's lock now (a study running into it).
+
+        Returns
+        -------
+        bool
+            True while another process runs a study into it.
+        """
         try:
             fd = os.open(self.root / ".lock", os.O_RDONLY)
         except OSError:
@@ -344,6 +409,7 @@ class Store:
         return False
 
     def close(self) -> None:
+        """Release the store's lock (a no-op for a store opened for reading)."""
         if self._lock_fd is not None:
             os.close(self._lock_fd)
             self._lock_fd = None
@@ -382,7 +448,13 @@ class Store:
     def discard(self) -> bool:
         """Remove what :meth:`create` made if it holds no result yet (a study that failed before its first chunk),
         so the corrected command needs no ``--force``; True if removed. A store that was there before (this
-        study resumed) or that holds a result is kept as it is, and so is anything else in the folder."""
+        study resumed) or that holds a result is kept as it is, and so is anything else in the folder.
+
+        Returns
+        -------
+        bool
+            Whether the store was removed.
+        """
         if not self._fresh or self._holds_results():
             return False
         self._remove_ours()
@@ -407,7 +479,13 @@ class Store:
     # ---- manifest ------------------------------------------------------------------------------------------
 
     def begin(self, **how: Any) -> None:
-        """Record an invocation (scheduler, workers, host, command) and write the manifest."""
+        """Record an invocation (scheduler, workers, host, command) and write the manifest.
+
+        Parameters
+        ----------
+        **how
+            What the invocation records besides the time, host, process, arguments and versions.
+        """
         self.manifest["invocations"].append(
             {
                 "started": now(),
@@ -424,6 +502,15 @@ class Store:
         self.save_manifest()
 
     def end(self, outcome: str, wall_s: float) -> None:
+        """Record the end of the running invocation and write the manifest.
+
+        Parameters
+        ----------
+        outcome : str
+            ``complete``, ``interrupted`` or ``failed``; the first ``complete`` sets the study's completion time.
+        wall_s : float
+            Wall-clock time of the invocation [s].
+        """
         inv = self.manifest["invocations"][-1]
         inv.update(ended=now(), outcome=outcome, wall_s=wall_s)
         if outcome == "complete" and self.manifest["completed"] is None:
@@ -431,41 +518,135 @@ class Store:
         self.save_manifest()
 
     def save_manifest(self) -> None:
+        """Write the manifest (atomically)."""
         _write_json(self.root / "manifest.json", self.manifest)
 
     @property
     def study(self) -> dict:
+        """The study as the manifest holds it (:meth:`pmsm.studyfile.Study.canonical`)."""
         return self.manifest["study"]
 
     def cells(self) -> list[dict]:
+        """The manifest's cells, in table order.
+
+        Returns
+        -------
+        list of dict
+            One entry per cell (:meth:`pmsm.studyfile.Cell.describe`).
+        """
         return self.study["cells"]
 
     def cell(self, cell_id: str) -> dict:
-        """The manifest's entry of cell ``cell_id``."""
+        """The manifest's entry of cell ``cell_id``.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+
+        Returns
+        -------
+        dict
+            The entry.
+        """
         return next(c for c in self.cells() if c["id"] == cell_id)
 
     # ---- cells and chunks ----------------------------------------------------------------------------------
 
     def cell_path(self, cell_id: str) -> Path:
+        """The file of a complete cell.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+
+        Returns
+        -------
+        Path
+            ``<root>/<cell_id>.parquet``.
+        """
         return self.root / f"{cell_id}.parquet"
 
     def chunk_dir(self, cell_id: str) -> Path:
+        """The folder of a cell's finished chunks, until the cell is merged.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+
+        Returns
+        -------
+        Path
+            ``<root>/chunks/<cell_id>``.
+        """
         return self.root / "chunks" / cell_id
 
     def chunk_path(self, cell_id: str, lo: int, hi: int) -> Path:
+        """The file of one chunk.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+        lo, hi : int
+            The chunk's runs, ``lo`` included, ``hi`` not.
+
+        Returns
+        -------
+        Path
+            ``runs-<lo>-<hi>.parquet`` in :meth:`chunk_dir`.
+        """
         return self.chunk_dir(cell_id) / f"runs-{lo:09d}-{hi:09d}.parquet"
 
     def is_complete(self, cell_id: str) -> bool:
+        """Whether the cell's runs are merged into its file.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+
+        Returns
+        -------
+        bool
+            True for a complete cell.
+        """
         return self.cell_path(cell_id).is_file()
 
     def done_chunks(self, cell_id: str) -> set[tuple[int, int]]:
+        """The chunks of a cell already stored (by their file names), so a resumed study skips them.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+
+        Returns
+        -------
+        set of (int, int)
+            Their ``(lo, hi)``.
+        """
         d = self.chunk_dir(cell_id)
         if not d.is_dir():
             return set()
         return {(int(m.group(1)), int(m.group(2))) for p in d.iterdir() if (m := _CHUNK.match(p.name))}
 
     def write_chunk(self, cell_id: str, lo: int, hi: int, rows: dict[str, np.ndarray], meta: dict) -> None:
-        """Write one finished chunk (``meta``: its ``wall_s`` and what the run reported, e.g. ``horizon_s``)."""
+        """Write one finished chunk (``meta``: its ``wall_s`` and what the run reported, e.g. ``horizon_s``).
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+        lo, hi : int
+            The chunk's runs, ``lo`` included, ``hi`` not.
+        rows : dict of str to ndarray
+            The per-run columns.
+        meta : dict
+            Kept in the file's metadata.
+        """
         path = self.chunk_path(cell_id, lo, hi)
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {**meta, "cell": cell_id, "study_sha256": self.manifest["study_sha256"]}  # whose runs these are
@@ -473,7 +654,20 @@ class Store:
             pq.write_table(_with_meta(pa.table({k: pa.array(np.asarray(v)) for k, v in rows.items()}), meta), tmp)
 
     def finish_cell(self, cell_id: str, chunks: list[tuple[int, int]]) -> Path:
-        """Merge a cell's chunks (all of ``chunks`` must be done) into its final file, then drop them."""
+        """Merge a cell's chunks (all of ``chunks`` must be done) into its final file, then drop them.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+        chunks : list of (int, int)
+            The cell's chunks, in order.
+
+        Returns
+        -------
+        Path
+            The cell's file.
+        """
         table, meta = self._read(cell_id, [(self.chunk_path(cell_id, lo, hi), lo, hi, True) for lo, hi in chunks])
         with atomic_path(self.cell_path(cell_id)) as tmp:
             pq.write_table(_with_meta(table, meta), tmp)
@@ -505,7 +699,20 @@ class Store:
 
     def read_cell(self, cell_id: str, *, partial: bool = False) -> tuple[dict[str, np.ndarray], dict] | None:
         """A cell's per-run rows and its metadata (``wall_s``: the compute time that produced them, ...);
-        with ``partial`` the finished chunks of an incomplete cell. ``None`` if nothing is there."""
+        with ``partial`` the finished chunks of an incomplete cell. ``None`` if nothing is there.
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+        partial : bool
+            Read the finished chunks of an incomplete cell.
+
+        Returns
+        -------
+        tuple of (dict of str to ndarray, dict) or None
+            The rows and the metadata.
+        """
         files = self._files(cell_id, partial)
         if not files:
             return None
@@ -526,20 +733,69 @@ class Store:
             )
 
     def columns(self, cell_id: str) -> list[str]:
-        """The per-run columns stored for a complete cell (read from its file's footer)."""
+        """The per-run columns stored for a complete cell (read from its file's footer).
+
+        Parameters
+        ----------
+        cell_id : str
+            The cell's id (:attr:`pmsm.studyfile.Cell.id`).
+
+        Returns
+        -------
+        list of str
+            The column names.
+        """
         return _parquet(self.cell_path(cell_id), pq.read_schema).names
 
     # ---- analyses and summary ------------------------------------------------------------------------------
 
     def analysis_path(self, k: int, kind: str) -> Path:
+        """The file of analysis ``k``'s result.
+
+        Parameters
+        ----------
+        k : int
+            The analysis' index in the study file.
+        kind : str
+            Its kind.
+
+        Returns
+        -------
+        Path
+            ``<root>/analysis/<k>-<kind>.json``.
+        """
         return self.root / "analysis" / f"{k}-{kind}.json"
 
     def write_analysis(self, k: int, kind: str, result: dict) -> None:
+        """Store analysis ``k``'s result (atomically).
+
+        Parameters
+        ----------
+        k : int
+            The analysis' index in the study file.
+        kind : str
+            Its kind.
+        result : dict
+            The JSON-able result.
+        """
         _write_json(self.analysis_path(k, kind), result)
 
     def read_analysis(self, k: int, kind: str) -> dict | None:
         """The stored result of analysis ``k`` (``{"rows": [...]}``), None if not yet run; a damaged file is a
-        one-line error naming it (the study reruns the analysis once the file is gone)."""
+        one-line error naming it (the study reruns the analysis once the file is gone).
+
+        Parameters
+        ----------
+        k : int
+            The analysis' index in the study file.
+        kind : str
+            Its kind.
+
+        Returns
+        -------
+        dict or None
+            The result.
+        """
         p = self.analysis_path(k, kind)
         if not p.is_file():
             return None
@@ -554,6 +810,13 @@ class Store:
         return res
 
     def write_summary(self, records: list[dict]) -> None:
+        """Write the study's records to ``summary.json`` (atomically), for readers without pmsm.
+
+        Parameters
+        ----------
+        records : list of dict
+            One record per complete cell.
+        """
         _write_json(self.root / "summary.json", records)
 
     # ---- status --------------------------------------------------------------------------------------------
@@ -566,6 +829,16 @@ class Store:
         what ``pmsm study run`` applies when it merges the chunks: a damaged or foreign file is the same one-line
         error here as there, never counted as kept. Without it only the file names are listed (the count of a
         Ctrl-C's message, which must not fail on a file that the next run will name).
+
+        Parameters
+        ----------
+        check : bool
+            Read every stored file with its checks.
+
+        Returns
+        -------
+        list of dict
+            Per cell: ``id``, ``state``, ``runs_done``, ``runs``, ``chunks`` and ``compute_s`` [s].
         """
         out = []
         chunk_runs = self.study["chunk_runs"]
@@ -612,6 +885,16 @@ def compare_stores(a: Store, b: Store) -> dict[str, Any]:
 
     Returns ``identical`` (cell ids), ``differ`` (cell id -> what differs: columns and how many runs), ``only_a``,
     ``only_b`` (cells of one study only) and ``incomplete`` (cells of both, not yet complete in both).
+
+    Parameters
+    ----------
+    a, b : Store
+        The two stores.
+
+    Returns
+    -------
+    dict
+        The comparison, as above.
     """
     ids_a = {c["id"] for c in a.cells()}
     ids_b = {c["id"] for c in b.cells()}
@@ -650,7 +933,20 @@ def _read_rows(store: Store, cell_id: str) -> dict[str, np.ndarray]:
 def check_root(root: str | os.PathLike[str], *, flag: str = "--out") -> Path:
     """``root`` as the folder of a new or resumed store, or a one-line ``ValueError``: an empty path (it would
     make the current folder a store) or a folder inside another study's store (whose ``--force`` would delete
-    it). ``pmsm study run`` and ``pmsm compare --out`` give it the option's text as typed."""
+    it). ``pmsm study run`` and ``pmsm compare --out`` give it the option's text as typed.
+
+    Parameters
+    ----------
+    root : str or path-like
+        The folder.
+    flag : str
+        The option it came from, the head of the message.
+
+    Returns
+    -------
+    Path
+        ``root``.
+    """
     if not str(root).strip():
         raise ValueError(f"{flag} is empty; give the results folder, e.g. {flag} results/study")
     p = Path(root)
