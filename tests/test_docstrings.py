@@ -5,8 +5,9 @@ where it has one, else every name without a leading underscore) is parsed with n
 must have a summary, a ``Parameters`` entry for every parameter of its signature and, where it returns
 something, a ``Returns`` (or ``Yields``) section. Fields of records (``NamedTuple``, dataclass, pydantic
 model) are documented in the class's ``Parameters`` or ``Attributes`` section, or (pydantic) by the field's
-``description``. Physical quantities state their unit in brackets: every float parameter or field in the
-modules of :data:`STRICT_UNITS`, and everywhere a parameter whose name is in :data:`UNITS`.
+``description``. The parameter factory of every plug-in record (its ``make_params``) is checked likewise.
+Physical quantities state their unit in brackets: every float parameter or field in the modules of
+:data:`STRICT_UNITS` and of a record factory, and everywhere a parameter whose name is in :data:`UNITS`.
 
 A compiled kernel (``@kernel``, a numba dispatcher) is checked through its Python function (``py_func``).
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import importlib
 import inspect
 import pkgutil
@@ -251,6 +253,27 @@ def _check_class(cls, strict: bool) -> list[str]:
     return problems
 
 
+def _record_factories(module) -> list[tuple[str, object]]:
+    """The parameter factories (``make_params``) of the plug-in records defined in ``module``.
+
+    A record's options reach the user as ``--eopt``/``--copt`` and study keys, so its factory documents each
+    with its unit, strictly. The records' compiled ``init``/``step`` functions implement the contracts that
+    :mod:`pmsm.plugins` documents once, and are not asked to repeat them.
+    """
+    from pmsm.plugins import Controller, Estimator, Plant
+
+    out = []
+    for name, obj in vars(module).items():
+        if isinstance(obj, Estimator | Controller | Plant):
+            fn = obj.make_params
+            while isinstance(fn, functools.partial):
+                fn = fn.func
+            fn = getattr(fn, "py_func", fn)
+            if inspect.isfunction(fn) and fn.__module__ == module.__name__:
+                out.append((f"{name}.make_params", fn))
+    return out
+
+
 def _offenders(module_name: str) -> list[str]:
     module = importlib.import_module(module_name)
     strict = module_name in STRICT_UNITS
@@ -258,6 +281,8 @@ def _offenders(module_name: str) -> list[str]:
     for name, obj in _public(module):
         problems = _check_class(obj, strict) if inspect.isclass(obj) else _check_function(obj, strict)
         out += [f"{module_name}:{name}: {p}" for p in problems]
+    for name, fn in _record_factories(module):
+        out += [f"{module_name}:{name}: {p}" for p in _check_function(fn, strict=True)]
     return out
 
 

@@ -65,10 +65,36 @@ class ContinuousParams(NamedTuple):
 
 
 def make_params(config: DriveConfig) -> PlantParams:
+    """The discrete plants' parameters: the truth's coefficients and a factor of its process noise.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The truth's drive (:meth:`pmsm.scenarios.Truth.plant_config`).
+
+    Returns
+    -------
+    PlantParams
+        The parameters.
+    """
     return PlantParams(coeffs(config), psd_factor(config.noise.Q_array))
 
 
 def make_continuous_params(config: DriveConfig, n_sub: int = 10) -> ContinuousParams:
+    """The continuous plant's parameters (its plant option ``n_sub``).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The truth's drive.
+    n_sub : int
+        RK4 substeps per sample, 1 .. 1000.
+
+    Returns
+    -------
+    ContinuousParams
+        The parameters.
+    """
     if not (isinstance(n_sub, int) and 1 <= n_sub <= 1000):
         raise ValueError(f"n_sub (RK4 substeps per sample) must be an integer in [1, 1000], got {n_sub!r}")
     return ContinuousParams(coeffs(config), psd_factor(config.noise.Q_array), int(n_sub))

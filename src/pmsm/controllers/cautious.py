@@ -101,6 +101,22 @@ class CautiousParams(NamedTuple):
 
 
 def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> CautiousParams:
+    """The ``cautious`` controller's parameters (its options ``v`` and ``h``): the LQ problem with the accumulators.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+    v : float
+        Input weight [(rad/s)^2/V^2] (``Upsilon = v I``), > 0.
+    h : int
+        Horizon [samples], 1 .. :data:`pmsm.controllers.lqg.H_MAX`.
+
+    Returns
+    -------
+    CautiousParams
+        The parameters.
+    """
     lq = lq_params(config, v, h)
     B = np.zeros((N_C, N_U))
     B[:N_Z] = lq.B

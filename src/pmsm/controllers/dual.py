@@ -92,6 +92,24 @@ class DualParams(NamedTuple):
 
 
 def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H, lam: float = DEFAULT_LAM) -> DualParams:
+    """The ``dual`` controller's parameters (its options ``v``, ``h`` and ``lam``).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+    v : float
+        Input weight [(rad/s)^2/V^2] (``Upsilon = v I``), > 0.
+    h : int
+        Horizon [samples], 1 .. :data:`pmsm.controllers.lqg.H_MAX`.
+    lam : float
+        Dual weight [-] (loss units per (rad/s)^2 of predicted speed variance), >= 0; 0 is CE-LQG.
+
+    Returns
+    -------
+    DualParams
+        The parameters, with the drive's ``Q`` and ``R`` for the predicted covariance.
+    """
     return DualParams(lq_params(config, v, h), check_lam(lam), config.noise.Q_array, config.noise.R_array)
 
 

@@ -204,6 +204,22 @@ def lq_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> 
 
 
 def make_params(config: DriveConfig, v: float = DEFAULT_V, h: int = DEFAULT_H) -> LQParams:
+    """The ``lqg`` controller's parameters (its options ``v`` and ``h``): :func:`lq_params`.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+    v : float
+        Input weight [(rad/s)^2/V^2] (``Upsilon = v I``), > 0.
+    h : int
+        Horizon [samples], 1 .. :data:`pmsm.controllers.lqg.H_MAX`.
+
+    Returns
+    -------
+    LQParams
+        The parameters.
+    """
     return lq_params(config, v, h)
 
 

@@ -54,6 +54,28 @@ class PIParams(NamedTuple):
 def make_params(
     config: DriveConfig, Pi: float = 3.0, Ii: float = 0.00375, Pu: float = 20.0, Iu: float = 0.5
 ) -> PIParams:
+    """The PI cascade's gains, validated (each finite and >= 0); the controller options of ``pi`` and ``oracle``.
+
+    The defaults are the seed's (docs/model.md, 'The PI cascade').
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+    Pi : float
+        Speed-loop proportional gain [A/(rad/s)].
+    Ii : float
+        Speed-loop integral gain per sample [A/(rad/s)].
+    Pu : float
+        Current-loop proportional gain [V/A].
+    Iu : float
+        Current-loop integral gain per sample [V/A].
+
+    Returns
+    -------
+    PIParams
+        The parameters.
+    """
     for name, v in (("Pi", Pi), ("Ii", Ii), ("Pu", Pu), ("Iu", Iu)):
         if not (math.isfinite(v) and v >= 0.0):
             raise ValueError(f"PI gain {name} must be a finite number >= 0, got {v}")

@@ -62,6 +62,18 @@ class EKFParams(NamedTuple):
 
 
 def make_params(config: DriveConfig) -> EKFParams:
+    """The EKF's parameters: the drive's coefficients and the noise model (4).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+
+    Returns
+    -------
+    EKFParams
+        The parameters.
+    """
     return EKFParams(coeffs(config), config.noise.Q_array, config.noise.R_array)
 
 

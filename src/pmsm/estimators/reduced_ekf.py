@@ -61,6 +61,18 @@ class ReducedEKFParams(NamedTuple):
 
 
 def make_params(config: DriveConfig) -> ReducedEKFParams:
+    """The reduced EKF's parameters and its white-noise approximation (module docstring, 'Noise').
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+
+    Returns
+    -------
+    ReducedEKFParams
+        ``Q_red = Q[2:, 2:]``, ``R_z = Q[:2, :2] + (1 + a^2) R`` and ``R``.
+    """
     co = coeffs(config)
     Q = config.noise.Q_array
     R = config.noise.R_array

@@ -102,6 +102,18 @@ class ReducedSREKFParams(NamedTuple):
 
 
 def make_params(config: DriveConfig) -> SREKFParams:
+    """The square-root EKF's parameters: the EKF's, with factors of ``Q`` and ``R`` computed once.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+
+    Returns
+    -------
+    SREKFParams
+        The parameters.
+    """
     ekf = ekf_make_params(config)
     C = np.zeros((2, 4))
     C[0, 0] = C[1, 1] = 1.0
@@ -109,6 +121,18 @@ def make_params(config: DriveConfig) -> SREKFParams:
 
 
 def make_reduced_params(config: DriveConfig) -> ReducedSREKFParams:
+    """The square-root reduced EKF's parameters: the reduced EKF's, with factors of its covariances.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+
+    Returns
+    -------
+    ReducedSREKFParams
+        The parameters.
+    """
     red = reduced_make_params(config)
     return ReducedSREKFParams(red, psd_factor(red.Q_red), np.linalg.cholesky(red.R_z), np.linalg.cholesky(red.R))
 

@@ -122,6 +122,24 @@ def sigma_weights(alpha: float, beta: float, kappa: float, n: int = N_STATE) -> 
 
 
 def make_params(config: DriveConfig, *, alpha: float = ALPHA, beta: float = BETA, kappa: float = KAPPA) -> UKFParams:
+    """The UKF's parameters, validated (its estimator options ``alpha``, ``beta``, ``kappa``).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+    alpha : float
+        Spread of the sigma points [-], in (0, 1].
+    beta : float
+        Prior-distribution weight [-], >= 0 (2 is optimal for a Gaussian).
+    kappa : float
+        Secondary scaling [-], > -4 so that ``n + kappa > 0``.
+
+    Returns
+    -------
+    UKFParams
+        The parameters, with the weights of :func:`sigma_weights`.
+    """
     for name, v in (("alpha", alpha), ("beta", beta), ("kappa", kappa)):
         if not isinstance(v, int | float) or not math.isfinite(v):
             raise ValueError(f"ukf option {name} must be a finite number, got {v!r}")
