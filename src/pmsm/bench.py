@@ -102,7 +102,7 @@ def bench_batch(
     steps : int
         Samples per trajectory.
     threads : int, optional
-        Threads (default: all).
+        Threads (default: numba's thread count).
     block_size : int
         Runs per block (1: the per-run path).
     controller, estimator : str

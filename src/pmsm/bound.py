@@ -536,7 +536,7 @@ def posterior_crb(
     controller_options, estimator_options : dict, optional
         The plug-ins' options.
     threads : int, optional
-        Threads (default: all cores).
+        Threads (default: numba's thread count).
     progress : callable, optional
         ``progress(done, runs)``.
 

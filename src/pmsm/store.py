@@ -810,7 +810,7 @@ class Store:
         return res
 
     def write_summary(self, records: list[dict]) -> None:
-        """Write the study's records to ``summary.json`` (atomically), for readers without pmsm.
+        """Write the study's records to ``summary.json`` (atomically).
 
         Parameters
         ----------

@@ -103,7 +103,7 @@ def run_chunk(task: ChunkTask, threads: int | None = None) -> tuple[dict[str, np
     task : ChunkTask
         The chunk.
     threads : int, optional
-        Threads for its runs (default: all cores).
+        Threads for its runs (default: numba's thread count, ``NUMBA_NUM_THREADS``).
 
     Returns
     -------

@@ -55,7 +55,7 @@ class LinearParams(NamedTuple):
     scale : float
         The d-q voltage [V] of an action of 1.
     lo, hi : ndarray
-        The observation's bounds, shape (K,), for its normalisation.
+        The observation's bounds, shape (K,): each observed value is clipped to them, as in the environment.
     """
 
     co: Coeffs
