@@ -7,7 +7,8 @@ something, a ``Returns`` (or ``Yields``) section. Fields of records (``NamedTupl
 model) are documented in the class's ``Parameters`` or ``Attributes`` section, or (pydantic) by the field's
 ``description``. The parameter factory of every plug-in record (its ``make_params``) is checked likewise.
 Physical quantities state their unit in brackets: every float parameter or field in the modules of
-:data:`STRICT_UNITS` and of a record factory, and everywhere a parameter whose name is in :data:`UNITS`.
+:data:`STRICT_UNITS`, of a record factory and of a parameter record (``*Params``), and everywhere a
+parameter whose name is in :data:`UNITS`.
 
 A compiled kernel (``@kernel``, a numba dispatcher) is checked through its Python function (``py_func``).
 """
@@ -141,7 +142,10 @@ def _unit_problem(name: str, text: str, is_float: bool, strict: bool) -> str | N
 
 
 def _is_float(annotation) -> bool:
-    return annotation in (float, "float") or str(annotation).replace(" ", "") in ("float|None", "Optional[float]")
+    """Whether an annotation (a type, a string, or the ``ForwardRef`` a ``NamedTuple`` makes of one) is a float."""
+    text = getattr(annotation, "__forward_arg__", annotation)
+    text = text if isinstance(text, str) else getattr(text, "__name__", str(text))
+    return text.replace(" ", "") in ("float", "float|None", "Optional[float]")
 
 
 def _parse(kind, obj) -> tuple[object | None, str | None]:
@@ -279,7 +283,10 @@ def _offenders(module_name: str) -> list[str]:
     strict = module_name in STRICT_UNITS
     out = []
     for name, obj in _public(module):
-        problems = _check_class(obj, strict) if inspect.isclass(obj) else _check_function(obj, strict)
+        if inspect.isclass(obj):  # a plug-in's parameter record (``PIParams``) is strict about units anywhere
+            problems = _check_class(obj, strict or name.endswith("Params"))
+        else:
+            problems = _check_function(obj, strict)
         out += [f"{module_name}:{name}: {p}" for p in problems]
     for name, fn in _record_factories(module):
         out += [f"{module_name}:{name}: {p}" for p in _check_function(fn, strict=True)]
@@ -327,3 +334,20 @@ def test_the_check_finds_what_is_missing():
     assert _check_function(g, strict=True) == []
     g.__doc__ = g.__doc__.replace(" [rad/s]", "")
     assert _check_function(g, strict=False) == ["'omega' gives no unit [rad/s]"]
+
+    class DemoParams(typing.NamedTuple):
+        """A record.
+
+        Attributes
+        ----------
+        gain : float
+            A gain.
+        """
+
+        gain: float
+        n: int
+
+    assert _check_class(DemoParams, strict=True) == [
+        "Parameters/Attributes lacks fields n",
+        "'gain' gives no unit in brackets ([-] for a pure number)",
+    ]
