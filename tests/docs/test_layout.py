@@ -10,7 +10,7 @@ PKG = SRC / "pmsm"
 
 #: Generated modules (their generator and its regeneration test live elsewhere) are not hand-written.
 GENERATED = {"pmsm.controllers.riccati_unrolled"}
-MAX_LINES = 560  # "about 500"
+MAX_LINES = 520  # "about 500", docstrings not counted
 
 
 def _module(path: Path) -> str:
@@ -113,8 +113,21 @@ def test_cycle_check_can_fail():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+def _code_lines(path: Path) -> int:
+    """Lines of a module without its docstrings (numpydoc sections are documentation, not code to read)."""
+    text = path.read_text()
+    doc = set()
+    for node in ast.walk(ast.parse(text)):
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr):
+            v = body[0].value
+            if isinstance(v, ast.Constant) and isinstance(v.value, str):
+                doc.update(range(body[0].lineno, body[0].end_lineno + 1))
+    return len(text.splitlines()) - len(doc)
+
+
 def test_no_hand_written_module_above_about_500_lines():
-    sizes = {m: len(p.read_text().splitlines()) for m, p in _modules().items() if m not in GENERATED}
+    sizes = {m: _code_lines(p) for m, p in _modules().items() if m not in GENERATED}
     long = {m: n for m, n in sizes.items() if n > MAX_LINES}
     assert not long, f"modules above {MAX_LINES} lines: {long}"
 

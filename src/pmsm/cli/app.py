@@ -63,12 +63,33 @@ SESSION = _Session()
 
 
 def fail(msg: str) -> None:
+    """Stop the command with one line on stderr and exit code 2 (:class:`UserError`, caught by :func:`main`).
+
+    Parameters
+    ----------
+    msg : str
+        What is wrong and how to mend it.
+    """
     raise UserError(msg)
 
 
 def command(name: str, target: typer.Typer | None = None) -> Callable:
-    """``app.command(name)`` (or ``target``'s) whose Ctrl-C becomes :class:`CommandInterruptedError` (one line in
-    :func:`main`); a ``KeyboardInterrupt`` that carries ``kept`` (a study's) says what was kept."""
+    """``app.command(name)`` (or ``target``'s) whose Ctrl-C becomes :class:`CommandInterruptedError`.
+
+    One line in :func:`main`; a ``KeyboardInterrupt`` that carries ``kept`` (a study's) says what was kept.
+
+    Parameters
+    ----------
+    name : str
+        The command's name.
+    target : typer.Typer, optional
+        The app to register it in (default the ``pmsm`` app).
+
+    Returns
+    -------
+    callable
+        The decorator.
+    """
 
     def register(fn: Callable) -> Callable:
         @functools.wraps(fn)
@@ -205,6 +226,11 @@ def main(argv: list[str] | None = None) -> None:
 
     Click's exceptions are recognised by their interface (``format_message``, ``exit_code``) because typer
     releases differ in whether they vendor click.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
     """
     command_ = typer.main.get_command(app)
     args = sys.argv[1:] if argv is None else list(argv)

@@ -30,7 +30,26 @@ def _registries() -> dict[str, Any]:
 
 
 def parse_names(value: str, what: str, *, flag: str, many: bool = True, allow_all: bool = False) -> list[str]:
-    """Names from ``--flag a,b`` checked against the registry of ``what`` (close names suggested)."""
+    """Names from ``--flag a,b`` checked against the registry of ``what`` (close names suggested).
+
+    Parameters
+    ----------
+    value : str
+        The option's text.
+    what : str
+        ``scenario``, ``estimator``, ``controller`` or ``plant``: which registry.
+    flag : str
+        The option, for the messages.
+    many : bool
+        Allow a comma-separated list.
+    allow_all : bool
+        Accept ``all``: every registered name.
+
+    Returns
+    -------
+    list of str
+        The names (for scenarios: library names or scenario-file paths).
+    """
     from pmsm.plugins.registry import unknown_name
 
     table = _registries()[what]
@@ -91,6 +110,22 @@ def parse_values(flag: str, text: str, kind: type, *, many: bool) -> list[float 
     """The number(s) of ``--flag text``: one, or comma-separated when ``many`` (``pmsm tune``'s grids).
 
     Integers must be written as integers (``--h 2.5`` is refused, never truncated).
+
+    Parameters
+    ----------
+    flag : str
+        The option, for the messages.
+    text : str
+        The option's text.
+    kind : type
+        ``int`` or ``float``.
+    many : bool
+        Allow a comma-separated list.
+
+    Returns
+    -------
+    list of float or int
+        The values.
     """
     items = [x.strip() for x in text.split(",")]
     shape = "comma-separated numbers" if many else "one number"

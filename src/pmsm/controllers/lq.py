@@ -53,7 +53,18 @@ __all__ = [
 
 
 def riccati_work_size(n: int, m: int) -> int:
-    """Length of the scratch array the kernel of :func:`riccati_kernel` needs for ``n`` states and ``m`` inputs."""
+    """Length of the scratch array the kernel of :func:`riccati_kernel` needs for ``n`` states and ``m`` inputs.
+
+    Parameters
+    ----------
+    n, m : int
+        States and inputs.
+
+    Returns
+    -------
+    int
+        Number of float entries.
+    """
     return 3 * n * m + 3 * m * m + 3 * n * n
 
 
@@ -231,6 +242,26 @@ def dlq_gain(
     """First-step gain ``L`` (``u_0 = L z_0``) and cost matrix ``S_0`` of the ``h``-step LQ problem.
 
     ``control.dlqr`` returns ``K`` with ``u = -K x``: for a long horizon ``L -> -K``.
+
+    Parameters
+    ----------
+    A : array_like
+        State matrix, shape (n, n).
+    B : array_like
+        Input matrix, shape (n, m) or (n,).
+    Xi : array_like
+        State weight (PSD), shape (n, n), at every stage and at the end.
+    Upsilon : array_like
+        Input weight (PD), shape (m, m).
+    h : int
+        Horizon [samples], >= 1.
+
+    Returns
+    -------
+    L : ndarray
+        The gain, shape (m, n).
+    S : ndarray
+        The cost-to-go matrix at stage 0, shape (n, n).
     """
     A = np.ascontiguousarray(A, dtype=float)
     B = np.ascontiguousarray(B, dtype=float)
@@ -263,9 +294,21 @@ Pattern = tuple[tuple[int, ...], ...]
 
 
 def pattern(*rows: str) -> Pattern:
-    """A zero pattern from one string per row: ``"0"`` where the entry is exactly zero, ``"u"`` where it is
-    exactly one, ``"1"`` where it may be anything: ``pattern("u0", "01")``. Entries are :data:`ZERO`, :data:`ANY`
-    or :data:`UNIT` (``bool(entry)``: may be nonzero)."""
+    """A zero pattern from one string per row.
+
+    ``"0"`` where the entry is exactly zero, ``"u"`` where it is exactly one, ``"1"`` where it may be anything:
+    ``pattern("u0", "01")``.
+
+    Parameters
+    ----------
+    *rows : str
+        One string per row.
+
+    Returns
+    -------
+    tuple of tuple of int
+        Entries :data:`ZERO`, :data:`ANY` or :data:`UNIT` (``bool(entry)``: may be nonzero).
+    """
     code = {"0": ZERO, "1": ANY, "u": UNIT}
     if any(c not in code for row in rows for c in row):
         raise ValueError(f"pattern: rows are strings of 0, 1 and u; got {rows!r}")

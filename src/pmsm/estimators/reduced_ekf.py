@@ -39,6 +39,21 @@ __all__ = ["REDUCED_EKF", "ReducedEKFParams"]
 
 
 class ReducedEKFParams(NamedTuple):
+    """Parameters of the reduced 2-state EKF (module docstring, 'Noise').
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's coefficients.
+    Q_red : ndarray
+        Process noise on ``[omega, theta]`` without the current-noise part, shape (2, 2) [(rad/s)^2, rad^2 on
+        the diagonal].
+    R_z : ndarray
+        Covariance of the back-EMF observation, shape (2, 2) [A^2].
+    R : ndarray
+        Sensor noise on the currents driving (8), shape (2, 2) [A^2].
+    """
+
     co: Coeffs
     Q_red: np.ndarray  # (2, 2) process noise on [omega, theta], without the current-noise part
     R_z: np.ndarray  # (2, 2) covariance of the back-EMF observation
@@ -46,6 +61,18 @@ class ReducedEKFParams(NamedTuple):
 
 
 def make_params(config: DriveConfig) -> ReducedEKFParams:
+    """The reduced EKF's parameters and its white-noise approximation (module docstring, 'Noise').
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+
+    Returns
+    -------
+    ReducedEKFParams
+        ``Q_red = Q[2:, 2:]``, ``R_z = Q[:2, :2] + (1 + a^2) R`` and ``R``.
+    """
     co = coeffs(config)
     Q = config.noise.Q_array
     R = config.noise.R_array

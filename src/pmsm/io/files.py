@@ -69,6 +69,16 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
     writer's to finish, and anything else in the folder (a user's file, another program's temporary) is not ours.
     Called by every atomic write, so the next command that writes into a folder clears what a killed one left
     there; a file of a killed writer can be hundreds of MB and is hidden (its name starts with a dot).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The folder.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
     """
     removed: list[Path] = []
     host = _host_tag()
@@ -97,7 +107,20 @@ class WriteError(OSError):
 def write_error(path: str | os.PathLike[str], exc: BaseException) -> WriteError:
     """``exc`` (an ``OSError`` or pyarrow's error from writing ``path``) as a :class:`WriteError` whose one line
     names ``path`` (not its temporary), the reason and what to do; errors of a full disk or a read-only folder
-    otherwise name no file at all (``No space left on device``) or pyarrow's internals."""
+    otherwise name no file at all (``No space left on device``) or pyarrow's internals.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file that was being written.
+    exc : BaseException
+        What the write raised.
+
+    Returns
+    -------
+    WriteError
+        The error to raise.
+    """
     from pmsm.io.paths import write_mend
 
     err = getattr(exc, "errno", None)
@@ -126,6 +149,16 @@ def _atomic(path: Path) -> Iterator[Path]:
     The temporary's name carries this host and process (:data:`_TEMP`), so that a later write into the folder can
     tell a killed writer's leftover from a running writer's file (:func:`remove_stale_temporaries`, called here).
     An ``OSError`` (or pyarrow's error) of the write becomes a :class:`WriteError` naming ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+
+    Yields
+    ------
+    Path
+        The temporary to write to.
     """
     path = Path(path)
     try:
@@ -223,6 +256,13 @@ def write_table(path: str | os.PathLike[str], columns: Mapping[str, Any]) -> Non
     so column names must be MATLAB identifiers. Parent folders are created. The file is written to a temporary
     file in the same folder and then renamed over ``path``, so an interruption leaves either the old file or
     the new one, never half of one.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file; its extension picks the format.
+    columns : mapping of str to array_like
+        Name -> 1-D values, equal lengths.
     """
     p = Path(path)
     ext = p.suffix.lower()
@@ -270,6 +310,13 @@ class ParquetSink:
 
     The schema (names and types) is fixed by the first :meth:`write`; later chunks must have the same names and
     are cast to those types. One writer per path; not thread-safe.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The ``.parquet`` file to write.
+    resume : bool
+        Append to the parts an earlier, interrupted sink left (else they are refused, to be recovered first).
     """
 
     def __init__(self, path: str | os.PathLike[str], *, resume: bool = False) -> None:
@@ -299,7 +346,13 @@ class ParquetSink:
         return self._schema
 
     def write(self, rows: Mapping[str, Any]) -> None:
-        """Append ``rows`` (name -> 1-D array, equal lengths) as one row group, durably, before returning."""
+        """Append ``rows`` (name -> 1-D array, equal lengths) as one row group, durably, before returning.
+
+        Parameters
+        ----------
+        rows : mapping of str to array_like
+            The columns of the chunk; the first chunk fixes the schema.
+        """
         if self._closed:
             raise ValueError(f"{self.path}: the sink is closed")
         table = _table(_columns(rows, "rows"))
@@ -331,6 +384,11 @@ class ParquetSink:
         """Merge the chunks into :attr:`path` and remove the parts folder; returns the path (``None`` if no chunk).
 
         Idempotent. With a schema but no rows an empty table with that schema is written.
+
+        Returns
+        -------
+        Path or None
+            :attr:`path`, or None where no chunk (and no schema) was written.
         """
         if self._closed:
             return self.path if self.path.exists() else None
@@ -366,6 +424,16 @@ def recover_parts(path: str | os.PathLike[str]) -> Path | None:
 
     Returns ``path``, or ``None`` if there was nothing to recover. Safe to repeat: the merge rewrites ``path``
     from the parts, and the parts folder is removed only after the merged file is in place.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    Path or None
+        ``path``, or None if there was nothing to recover.
     """
     sink = ParquetSink(path, resume=True)
     if sink.schema is None:

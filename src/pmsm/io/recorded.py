@@ -59,6 +59,17 @@ class RecordedDataError(ValueError):
     """A recorded data file cannot be used; the message is one line naming the file, the place and the fix.
 
     ``path``, ``column`` and ``row`` (1-based data row) repeat the place for programs; each may be ``None``.
+
+    Parameters
+    ----------
+    message : str
+        The message, made one line.
+    path : str, optional
+        The file.
+    column : str, optional
+        The column.
+    row : int, optional
+        The 1-based data row.
     """
 
     def __init__(self, message: str, *, path: str | None = None, column: str | None = None, row: int | None = None):
@@ -74,6 +85,17 @@ class Recorded:
 
     ``t`` (N,) in seconds, ``y`` (N, 2) = [i_alpha, i_beta], ``u`` (N, 2) = [u_alpha, u_beta], all float64.
     ``measured`` names the file's columns ``y`` came from (``y_alpha, y_beta`` in a simulated trajectory).
+
+    Attributes
+    ----------
+    t : ndarray
+        Sample times [s], shape (N,).
+    y : ndarray
+        Measured currents ``[i_alpha, i_beta]`` [A], shape (N, 2).
+    u : ndarray
+        Applied voltages ``[u_alpha, u_beta]`` [V], shape (N, 2).
+    measured : tuple of str
+        The file's columns ``y`` came from.
     """
 
     t: np.ndarray
@@ -107,6 +129,16 @@ def read_recorded(path: str | os.PathLike[str]) -> Recorded:
     :attr:`Recorded.measured` says which were used. A ``.mat`` file holds one vector variable per column, or a
     single struct with those fields.
     Raises :class:`RecordedDataError` (a ``ValueError``) with a one-line message otherwise.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    Recorded
+        The recording; :class:`RecordedDataError` with one line naming the place otherwise.
     """
     p = Path(path)
     name = str(p)

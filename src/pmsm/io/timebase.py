@@ -30,6 +30,17 @@ def check_time_step(rec: Recorded, dt: float, *, name: str = "recording", rtol: 
     in milliseconds) would be filtered wrongly without a word. Every spacing must lie within ``rtol`` of
     ``dt``; the message gives the median and the extreme spacings and the ways out (``--resample``,
     ``motor.dt`` in the configuration, or the unit of ``t``).
+
+    Parameters
+    ----------
+    rec : Recorded
+        The recording.
+    dt : float
+        The drive's sampling period [s].
+    name : str
+        How the messages name the recording.
+    rtol : float
+        Relative tolerance on each spacing [-].
     """
     steps = np.diff(rec.t)
     med = float(np.median(steps))
@@ -92,7 +103,22 @@ def resampled_rows(rec: Recorded, dt: float, *, name: str = "recording") -> int:
 
     Refused (``RecordedDataError``, one line with the numbers) when the grid would have more than
     :data:`MAX_RESAMPLE_FACTOR` rows per recorded row: the filter would run on interpolated values, not on data,
-    and the usual cause is a time column in milliseconds or microseconds (8 rows became 7,000,001, 437 MB)."""
+    and the usual cause is a time column in milliseconds or microseconds (8 rows became 7,000,001, 437 MB).
+
+    Parameters
+    ----------
+    rec : Recorded
+        The recording.
+    dt : float
+        The drive's sampling period [s].
+    name : str
+        How the messages name the recording.
+
+    Returns
+    -------
+    int
+        Rows of the grid.
+    """
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
     n = int(np.floor(float(rec.t[-1] - rec.t[0]) / dt * (1 + 1e-12))) + 1
@@ -124,6 +150,18 @@ def resample(rec: Recorded, dt: float) -> Recorded:
     last voltage applied at or before it; the measured currents are samples, so they are interpolated. Linear
     interpolation averages neighbouring samples, which lowers their noise: the filter's ``R`` then overstates
     it (the estimate is conservative, not wrong).
+
+    Parameters
+    ----------
+    rec : Recorded
+        The recording.
+    dt : float
+        The drive's sampling period [s].
+
+    Returns
+    -------
+    Recorded
+        The recording on the grid.
     """
     n = resampled_rows(rec, dt)
     span = float(rec.t[-1] - rec.t[0])
@@ -142,6 +180,16 @@ def read_memory(path: str | os.PathLike[str]) -> int:
     CSV cells of the five used columns are held as Python strings (about 80 bytes each) before conversion; the
     row count is estimated from the first 64 KiB. Parquet's row count is in its footer. A ``.mat`` file is
     loaded whole.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    int
+        The estimate [bytes].
     """
     p = Path(path)
     if not p.is_file():

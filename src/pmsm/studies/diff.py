@@ -19,6 +19,16 @@ def compare_stores(a: Store, b: Store) -> dict[str, Any]:
 
     Returns ``identical`` (cell ids), ``differ`` (cell id -> what differs: columns and how many runs), ``only_a``,
     ``only_b`` (cells of one study only) and ``incomplete`` (cells of both, not yet complete in both).
+
+    Parameters
+    ----------
+    a, b : Store
+        The two stores.
+
+    Returns
+    -------
+    dict
+        The comparison, as above.
     """
     ids_a = {c["id"] for c in a.cells()}
     ids_b = {c["id"] for c in b.cells()}

@@ -23,11 +23,24 @@ __all__ = ["git_commit", "now"]
 
 
 def now() -> str:
+    """The current time, UTC, to the second, as the manifest records it.
+
+    Returns
+    -------
+    str
+        ISO 8601, e.g. ``2026-01-01T12:00:00+00:00``.
+    """
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
 def git_commit() -> str | None:
-    """The commit of the git checkout that holds the running ``pmsm`` package (``+dirty`` if modified)."""
+    """The commit of the git checkout that holds the running ``pmsm`` package (``+dirty`` if modified).
+
+    Returns
+    -------
+    str or None
+        The commit hash, or None outside a git checkout (an installed package).
+    """
     src = Path(__file__).resolve().parent
     try:
         head = subprocess.run(
