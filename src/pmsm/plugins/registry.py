@@ -130,6 +130,34 @@ class Registry(Mapping[str, T], Generic[T]):
     def __len__(self) -> int:
         return len(self._entries)
 
+    def register(self, name: str, description: str, target: str | Callable[[], T]) -> None:
+        """Add a plug-in from outside the package (a user's module, a test): it then runs by name in every
+        command and study, like the built-in ones.
+
+        Parameters
+        ----------
+        name : str
+            Its name; ``ValueError`` where one is registered already.
+        description : str
+            One line, as ``pmsm scenarios`` lists it.
+        target : str or callable
+            ``"module:attribute"`` of the record, or a function that builds it.
+        """
+        if name in self._entries:
+            raise ValueError(f"{self.what} {name!r} is registered already; choose another name")
+        self._entries[name] = (description, target)
+
+    def unregister(self, name: str) -> None:
+        """Remove a plug-in added with :meth:`register`.
+
+        Parameters
+        ----------
+        name : str
+            Its name.
+        """
+        self._entries.pop(name)
+        self._loaded.pop(name, None)
+
     def pick(self, name: str) -> T:
         """The plug-in called ``name``; ``ValueError`` naming close names and the choices otherwise.
 
