@@ -117,7 +117,7 @@ def build_host_library(
         (folder / name).write_text(text, encoding="utf-8")
     so = folder / f"libpmsm_{estimator}_{controller}_{real}.so"
     define = "-DPMSM_REAL_FLOAT" if real == "float" else "-DPMSM_REAL_DOUBLE"
-    cmd = [cc, *flags, "-fPIC", "-shared", define, "-o", str(so), "pmsm_drive.c", "bridge.c", "-lm"]
+    cmd = [cc, *flags, "-fPIC", "-shared", define, "-o", str(so), "bridge.c", "-lm"]  # bridge.c includes the source
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr}")
@@ -159,8 +159,10 @@ def plugins(lib: HostLibrary) -> tuple:
 
     The estimator's ``init`` is the library's ``pmsm_init`` followed by the sample ``y_0``, its ``step`` the
     library's update with ``y_{t+1}`` (predicting with the command the library returned, which is the ``u_t``
-    the engine passes); the controller's ``step`` is the library's command on that belief with ``ref[t]``.
-    Together they are ``pmsm_step``, split where the engine puts the plant in between.
+    the engine passes); the controller's ``step`` is the library's command on that belief with ``ref[t]``,
+    within the controller's own voltage limit, the engine then applying the inverter's (``bridge_command``
+    keeps the twice-limited command for the next prediction). Together they are ``pmsm_step``, split where
+    the engine puts its limit and the plant in between.
 
     Returns
     -------

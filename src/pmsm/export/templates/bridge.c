@@ -1,9 +1,10 @@
 /* bridge.c (host checks only, not part of the exported library): the library behind a double interface with
    one static state, for ctypes (pmsm.export.host): the closed loop around the project's plant and the replay
-   of a recorded run. */
+   of a recorded run. It includes the library's source, to split pmsm_command where the engine splits it
+   (bridge_command), and is compiled alone. */
 #include <math.h>
 
-#include "pmsm_drive.h"
+#include "pmsm_drive.c"
 
 static pmsm_state bridge_state;
 static long steps_indefinite, runs_indefinite, run_indefinite; /* beliefs that lost definiteness */
@@ -85,13 +86,21 @@ double bridge_observe(const double *y, double *xh, double *Ph)
     return nis;
 }
 
-/* the command on the current belief, within the voltage limit */
+/* the command on the current belief, split as the engine splits pmsm_command: the controller's output (within
+   its own voltage limit, as pmsm's controllers return it) goes to the engine, which applies the inverter's
+   limit once more (pmsm.inverter.saturate); the library keeps that twice-limited command for its next
+   prediction, as pmsm_command does. (Returning pmsm_command's output would have the engine limit it a third
+   time, which now and then rounds the command differently in the last bit: the 1e-13 loss differences of
+   gsf-load's closed loop, whose runs reach the limit most.) */
 void bridge_command(double omega_ref, double *u)
 {
     pmsm_real uu[2];
-    pmsm_command(&bridge_state, (pmsm_real)omega_ref, uu);
+    ctrl_command(&bridge_state, (pmsm_real)omega_ref, uu);
     u[0] = (double)uu[0];
     u[1] = (double)uu[1];
+    limit_u(&uu[0], &uu[1]);
+    bridge_state.u[0] = uu[0];
+    bridge_state.u[1] = uu[1];
 }
 
 /* a recorded run: rows of (y_alpha, y_beta, omega_ref) in, rows of (u_alpha, u_beta, xh (4), Ph (16)) out */
