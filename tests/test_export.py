@@ -34,7 +34,7 @@ STEPS = 16_000
 RTOL = 1e-9
 #: the scenario each estimator is replayed on: the load-aware filters where their load state matters
 REPLAY_SCENARIO = {"ekf": "seed-ptheta-10", "reduced-ekf": "seed-ptheta-10", "gsf": "seed-ptheta-10",
-                   "ekf-load": "load-step", "gsf-load": "load-step"}  # fmt: skip
+                   "ekf-load": "load-step", "gsf-load": "load-step", "ekf-imm": "load-step"}  # fmt: skip
 
 
 def _close(got: np.ndarray, want: np.ndarray, what: str) -> None:
@@ -127,23 +127,28 @@ def test_bad_input_is_one_line_and_exit_2(args, says, tmp_path, capsys):
 CLOSED_LOOP_RUNS = int(os.environ.get("PMSM_EXPORT_RUNS", "100"))
 
 
-def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals():
-    """The Gaussian sum (the heaviest filter, nine covariances) closed around the plant on seed-ptheta-10: the
-    double build's runs are the study's runs (every outcome and loss equal); float32 keeps the wrong-direction
-    and lost-lock counts within the double study's 95% intervals and no belief covariance loses definiteness.
-    The suite runs 100 runs (PMSM_EXPORT_RUNS); docs/export.md has 1,000 runs of every pair on two scenarios."""
+@pytest.mark.parametrize(
+    ("estimator", "scenario"), [("gsf", "seed-ptheta-10"), ("ekf-imm", "load-step"), ("ekf-imm", "seed-ptheta-10")]
+)
+def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals(estimator, scenario):
+    """The Gaussian sum (the heaviest filter, nine covariances) on seed-ptheta-10, and the IMM (two 5-state
+    EKFs mixed every step, the mode probabilities from log-likelihoods) on both scenarios, closed around the
+    plant: the double build's runs are the study's runs (every outcome and loss equal); float32 keeps the
+    wrong-direction and lost-lock counts within the double study's 95% intervals and no belief covariance loses
+    definiteness. The suite runs 100 runs (PMSM_EXPORT_RUNS); docs/export.md has 1,000 runs of every pair on
+    two scenarios."""
     from pmsm.export.host import closed_loop
     from pmsm.metrics import wilson_interval
     from pmsm.simulation import run_study
 
-    scenario, n = "seed-ptheta-10", CLOSED_LOOP_RUNS
-    ref = run_study(scenario, estimator="gsf", controller="pi", runs=n, seed=0, threads=2).per_run
-    double = closed_loop(build_host_library("gsf", "pi", real="double"), scenario, n)
+    n = CLOSED_LOOP_RUNS
+    ref = run_study(scenario, estimator=estimator, controller="pi", runs=n, seed=0, threads=2).per_run
+    double = closed_loop(build_host_library(estimator, "pi", real="double"), scenario, n)
     got = double["result"].per_run
     for k in ("wrong_direction", "lost_lock", "diverged", "steps"):
         np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
     np.testing.assert_allclose(got["loss"], ref["loss"], rtol=1e-9)
-    single = closed_loop(build_host_library("gsf", "pi", real="float"), scenario, n)
+    single = closed_loop(build_host_library(estimator, "pi", real="float"), scenario, n)
     f = single["result"].per_run
     for k in ("wrong_direction", "lost_lock"):
         lo, hi = wilson_interval(int(ref[k].sum()), n)
@@ -155,11 +160,12 @@ def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals
 
 @pytest.mark.skipif(bool(missing_tools()), reason=f"the ARM check needs {', '.join(missing_tools())}: install the "
                     f"Debian packages {', '.join(APT_PACKAGES)}")  # fmt: skip
-@pytest.mark.parametrize("estimator", ["ekf", "gsf"])
+@pytest.mark.parametrize("estimator", ["ekf", "gsf", "ekf-imm"])
 def test_cortex_m4f_image_under_qemu_equals_the_host_float32_build(estimator, tmp_path):
     """``make arm`` and ``make qemu`` in an exported folder: the float32 image on mps2-an386 reproduces the host
-    float32 build within ARM_TOLERANCE relative on the bundled run (seed-ptheta-10, 2,000 samples), and the
-    emulator counts the instructions of each step (the Gaussian sum's first steps run all nine components)."""
+    float32 build within ARM_TOLERANCE relative on the bundled run (2,000 samples of seed-ptheta-10; load-step
+    for ekf-imm), and the emulator counts the instructions of each step (the Gaussian sum's first steps run
+    all nine components; the IMM runs its two 5-state EKFs every step)."""
     export_library(estimator, "pi", tmp_path)
     r = arm_check(tmp_path)
     assert r["ok"], r["report"]
@@ -167,6 +173,8 @@ def test_cortex_m4f_image_under_qemu_equals_the_host_float32_build(estimator, tm
     assert 500 < r["instructions_per_step"] <= r["max_instructions_per_step"] < 100_000
     if estimator == "gsf":
         assert r["max_instructions_per_step"] > 5 * 1500  # nine EKFs at the start, not one
+    if estimator == "ekf-imm":
+        assert r["instructions_per_step"] > 2 * 2000  # two load-aware EKFs every step, and their mixing
     assert r["library"]["text"] > 1000 and r["flash_bytes"] > r["library"]["text"] and r["state_bytes"] > 100
 
 
@@ -213,12 +221,14 @@ def test_docs_tables_are_rendered_from_the_stored_measurements():
                 assert lo <= f[k] / f["runs"] <= hi, (est, sc, k)
             assert f["indefinite_runs"] == 0 and f["same_outcomes"] and f["max_loss_rel_diff"] < 3e-3, (est, sc)
 
-    # the reading of the ARM table: the Gaussian sums' first steps nearly fill (gsf) or overrun (gsf-load) 125 us
+    # the reading of the ARM table: the Gaussian sums' first steps nearly fill (gsf) or overrun (gsf-load) 125 us,
+    # the IMM takes about a third of it
     def share(a: dict) -> float:
         return a["max_instructions_per_step"] / tool.CLOCK_HZ * 1e6 / tool.SAMPLE_US
 
     assert all(share(data["pairs"][e]["arm"]) < 0.12 for e in ("ekf", "reduced-ekf", "ekf-load"))
     assert 0.8 < share(data["pairs"]["gsf"]["arm"]) < 1.0 < share(data["pairs"]["gsf-load"]["arm_worst"])
+    assert 0.2 < share(data["pairs"]["ekf-imm"]["arm"]) < 0.5  # two 5-state EKFs and their mixing, every step
     speed = _load_script("benchmarks/export_speed.py")
     stored = json.loads((root / "docs" / "results" / "export_speed.json").read_text())
     assert _block(doc, "export-speed") == speed.render(stored)

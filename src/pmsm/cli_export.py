@@ -15,7 +15,9 @@ __all__ = ["export_cmd"]
 
 
 def export_cmd(
-    estimator: Annotated[str, typer.Option(help="estimator: ekf, reduced-ekf, ekf-load, gsf or gsf-load")] = "ekf",
+    estimator: Annotated[
+        str, typer.Option(help="estimator: ekf, reduced-ekf, ekf-load, gsf, gsf-load or ekf-imm")
+    ] = "ekf",
     controller: Annotated[str, typer.Option(help="controller: pi")] = "pi",
     config: Annotated[
         Path | None, typer.Option("--config", help="drive configuration JSON (motor, noise, limit)")
@@ -25,7 +27,7 @@ def export_cmd(
         str | None,
         typer.Option(
             help="scenario whose prior the example uses and whose run 0 is bundled as input (default: "
-            "load-step for ekf-load and gsf-load, else seed-ptheta-10)"
+            "load-step for ekf-load, gsf-load and ekf-imm, else seed-ptheta-10)"
         ),
     ] = None,
     # text, not Path: Path("") is ".", and an empty --out must not make the current folder the library

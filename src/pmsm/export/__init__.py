@@ -46,7 +46,7 @@ ARM_TOLERANCE = 1e-3
 #: load state matters. (From seed-ptheta-10's ambiguous start, a float32 replay of a recorded double run can
 #: leave that run's branch: at 1 rad/s the angle is barely observable and rounding picks the branch; the
 #: closed-loop studies of docs/export.md are the measure of what float32 does there.)
-DEFAULT_SCENARIO = {"ekf-load": "load-step", "gsf-load": "load-step"}
+DEFAULT_SCENARIO = {"ekf-load": "load-step", "gsf-load": "load-step", "ekf-imm": "load-step"}
 
 
 def default_scenario(estimator: str) -> str:

@@ -5,8 +5,10 @@ so that its double build can be checked against them to rounding (tests/test_exp
 need not write the filter again by hand. Each concept has one C template in ``templates/`` (package data),
 written once after its numba kernel and named after it: ``ekf.c`` (model (3), its Jacobian, the time update
 and the Joseph-form measurement update of any n-state filter whose first two states are the currents),
-``ekf_load.c`` (the load's cross terms), ``gsf.c`` (the Gaussian-sum bank over any component filter),
-``reduced_ekf.c``, ``pi.c``, and ``core.c`` (angle wrapping, the voltage limit, the 2x2 inverse). An exported
+``ekf_load.c`` (the load's cross terms, with the load walk's variance as an argument), ``load_x5.c`` (the
+belief and load estimate of a 5-state posterior), ``gsf.c`` (the Gaussian-sum bank over any component filter),
+``imm.c`` (the interacting multiple models over load-aware EKFs), ``reduced_ekf.c``, ``pi.c``, and ``core.c``
+(angle wrapping, the voltage limit, the 2x2 inverse). An exported
 estimator is a list of these pieces plus a small glue file (``est_*.c``: ``est_init``, ``est_first``,
 ``est_update``); the generator adds the drive's constants, taken from the same parameter records
 (``make_params``) that the engine's kernels get, printed with 17 significant digits so that the double build
@@ -46,6 +48,7 @@ class EstimatorExport:
     n: int  # states of its (component) filter
     gaussian_sum: bool = False
     load: bool = False
+    imm: bool = False  # modes of load-aware EKFs (pmsm.estimators.imm), each with its own load walk
     extra_api: str = ""  # declarations it adds to the header
 
 
@@ -65,7 +68,7 @@ ESTIMATOR_EXPORTS: dict[str, EstimatorExport] = {
     "ekf": EstimatorExport(("ekf.c", "ekf_predict.c", "est_ekf.c"), "", 4),
     "reduced-ekf": EstimatorExport(("reduced_ekf.c",), "", 2),
     "ekf-load": EstimatorExport(
-        ("ekf.c", "ekf_load.c", "est_ekf_load.c"),
+        ("ekf.c", "ekf_load.c", "load_x5.c", "est_ekf_load.c"),
         "    pmsm_real x5[5];  /* the 5-state filter: [i_alpha, i_beta, omega, theta, T_L] */\n    pmsm_real P5[25];\n",
         5,
         load=True,
@@ -78,6 +81,18 @@ ESTIMATOR_EXPORTS: dict[str, EstimatorExport] = {
         5,
         gaussian_sum=True,
         load=True,
+        extra_api=_LOAD_API,
+    ),
+    "ekf-imm": EstimatorExport(
+        ("ekf.c", "ekf_load.c", "load_x5.c", "imm.c", "est_ekf_imm.c"),
+        "    pmsm_real X[IMM_M * IMM_N];         /* each mode's mean: [i_alpha, i_beta, omega, theta, T_L] */\n"
+        "    pmsm_real P[IMM_M * IMM_N * IMM_N]; /* each mode's covariance, row-major */\n"
+        "    pmsm_real mu[IMM_M];                /* mode probabilities: slow, fast */\n"
+        "    pmsm_real x5[5];                    /* the mixture of the modes' posteriors */\n"
+        "    pmsm_real P5[25];\n",
+        5,
+        load=True,
+        imm=True,
         extra_api=_LOAD_API,
     ),
 }
@@ -109,6 +124,11 @@ def _matrix(name: str, M: np.ndarray) -> str:
     return f"static const pmsm_real {name}[{M.shape[0]}][{M.shape[1]}] = {{{rows}}};"
 
 
+def _vector(name: str, v: np.ndarray) -> str:
+    v = np.asarray(v, dtype=float)
+    return f"static const pmsm_real {name}[{v.shape[0]}] = {{{', '.join(f'K({c_number(x)})' for x in v)}}};"
+
+
 def _coefficients(co: Coeffs) -> list[str]:
     names = {"a": "CO_A", "b": "CO_B", "c": "CO_C", "d": "CO_D", "e": "CO_E", "dt": "CO_DT", "load": "CO_LOAD",
              "Lq": "CO_LQ", "Psi_pm": "CO_PSI_PM", "u_max": "U_MAX"}  # fmt: skip
@@ -122,6 +142,8 @@ def _estimator_constants(name: str, ep: tuple) -> list[str]:
     lines: list[str] = []
     if name == "reduced-ekf":
         return [_matrix("EKF_R", ep.R), _matrix("RED_Q", ep.Q_red), _matrix("RED_RZ", ep.R_z)]
+    if spec.imm:
+        return _imm_constants(ep)
     comp = ep.comp if spec.gaussian_sum else ep
     lines += [f"#define EKF_NMAX {spec.n}", _matrix("EKF_Q", comp.Q), _matrix("EKF_R", comp.R)]
     if spec.load:
@@ -135,6 +157,24 @@ def _estimator_constants(name: str, ep: tuple) -> list[str]:
             f"#define comp_predict {'ekf_load_predict' if spec.load else 'ekf_predict'}",
         ]
     return lines
+
+
+def _imm_constants(ep: tuple) -> list[str]:
+    """The IMM's modes share the EKF's noise model and the load's prior; each has its own load walk."""
+    first = ep.models[0]
+    for m in ep.models[1:]:  # one EKF_Q, EKF_R and LOAD_P0 for all modes: say so if a mode differs
+        same = np.array_equal(m.Q, first.Q) and np.array_equal(m.R, first.R) and m.P0_load == first.P0_load
+        if not same or m.co != first.co:
+            raise ValueError("the IMM's modes differ beyond their load walks; the export takes one noise model")
+    return [
+        "#define EKF_NMAX 5",
+        _matrix("EKF_Q", first.Q),
+        _matrix("EKF_R", first.R),
+        f"#define LOAD_P0 K({c_number(first.P0_load)})",
+        _vector("IMM_Q", [m.q_load for m in ep.models]),
+        _matrix("IMM_PI", ep.Pi),
+        _vector("IMM_MU0", ep.mu0),
+    ]
 
 
 def _controller_constants(name: str, cp: tuple) -> list[str]:
@@ -194,6 +234,8 @@ def generate_library(
     header_defs = ""
     if spec.gaussian_sum:
         header_defs = f"#define GSF_M {int(ep.M)} /* components */\n#define GSF_N {spec.n} /* states of each */\n"
+    if spec.imm:
+        header_defs = f"#define IMM_M {len(ep.models)} /* modes */\n#define IMM_N {spec.n} /* states of each */\n"
     m = config.motor
     values = {
         "estimator": estimator,

@@ -1,7 +1,7 @@
 /* --- the load-aware EKF's time update (pmsm.estimators.ekf_load.ekf_load_predict): 5 states, the load a
-   random walk at index 4 --- */
+   random walk at index 4 of variance q per sample --- */
 
-static void ekf_load_predict(pmsm_real *x, pmsm_real *P, const pmsm_real u[2])
+static void ekf_load_predict_q(pmsm_real *x, pmsm_real *P, const pmsm_real u[2], pmsm_real q)
 {
     pmsm_real J[7], cv[4];
     pmsm_real s = PMSM_SIN(x[3]), c = PMSM_COS(x[3]);
@@ -24,8 +24,16 @@ static void ekf_load_predict(pmsm_real *x, pmsm_real *P, const pmsm_real u[2])
     P[1 * 5 + 4] = P[4 * 5 + 1] = cv[1];
     P[2 * 5 + 4] = P[4 * 5 + 2] = cv[2] - l * sl;
     P[3 * 5 + 4] = P[4 * 5 + 3] = cv[3];
-    P[4 * 5 + 4] = sl + LOAD_Q;
+    P[4 * 5 + 4] = sl + q;
 }
+
+#ifdef LOAD_Q
+/* The filter with one load walk, LOAD_Q (ekf-load, gsf-load's components). */
+static void ekf_load_predict(pmsm_real *x, pmsm_real *P, const pmsm_real u[2])
+{
+    ekf_load_predict_q(x, P, u, LOAD_Q);
+}
+#endif
 
 /* The 5-state prior N([x0, 0], blkdiag(P0, P0_load)) (load_prior). */
 static void load_prior(const pmsm_real x0[4], const pmsm_real P0[16], pmsm_real x[5], pmsm_real P[25])
