@@ -6,7 +6,7 @@ and on an emulated Cortex-M4F.
   1e-9 relative, for every exported pair. (They are equal bit for bit: the C repeats the kernels' operations in
   their order, and both call the same libm.)
 - The library closed around the project's plant (ctypes from the engine's own loop, :mod:`pmsm.export.host`):
-  the double build must reproduce the study's per-run outcomes exactly; the float32 build must keep the
+  the double build must reproduce the study's per-run outcomes and losses exactly; the float32 build must keep the
   wrong-direction and lost-lock counts within the double study's 95% intervals. The suite runs 100 runs of each
   scenario (``PMSM_EXPORT_RUNS`` raises it; tools/export_table.py runs the 1,000 of docs/export.md).
 - The Cortex-M4F image under qemu (skipped, saying why, where the ARM tools are missing).
@@ -147,7 +147,7 @@ def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals
     got = double["result"].per_run
     for k in ("wrong_direction", "lost_lock", "diverged", "steps"):
         np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
-    np.testing.assert_allclose(got["loss"], ref["loss"], rtol=1e-9)
+    np.testing.assert_array_equal(got["loss"], ref["loss"], err_msg="loss")  # bit for bit
     single = closed_loop(build_host_library(estimator, "pi", real="float"), scenario, n)
     f = single["result"].per_run
     for k in ("wrong_direction", "lost_lock"):
@@ -156,6 +156,20 @@ def test_closed_loop_double_reproduces_the_study_and_float32_keeps_its_intervals
     assert f["diverged"].sum() == 0 and single["indefinite_runs"] == 0 and double["indefinite_runs"] == 0
     # the loss moves by rounding only: the float32 runs stay the double runs, to 1e-3 of the mean loss
     assert abs(f["loss"].mean() - ref["loss"].mean()) < 1e-3 * ref["loss"].mean()
+
+
+def test_closed_loop_limits_the_command_once_more_as_the_engine_does():
+    """Run 397 of gsf-load on seed-ptheta-10 reaches the voltage limit where a third projection onto it rounds
+    the command differently in the last bit: closed around the plant, the double build's loss is the study's
+    bit for bit (it was 7.8e-13 relative off while the bridge handed the engine pmsm_command's twice-limited
+    command, which the engine then limited again)."""
+    from pmsm.export.host import closed_loop
+    from pmsm.simulation import run_study
+
+    scenario, run = "seed-ptheta-10", 397
+    ref = run_study(scenario, estimator="gsf-load", controller="pi", runs=1, first_run=run, threads=1).per_run
+    got = closed_loop(build_host_library("gsf-load", "pi"), scenario, 1, first_run=run)["result"].per_run
+    assert got["loss"][0] == ref["loss"][0], (got["loss"][0], ref["loss"][0])
 
 
 @pytest.mark.skipif(bool(missing_tools()), reason=f"the ARM check needs {', '.join(missing_tools())}: install the "
@@ -214,7 +228,9 @@ def test_docs_tables_are_rendered_from_the_stored_measurements():
     for est, d in data["pairs"].items():
         assert d["arm"]["ok"] and d["arm"]["instructions_per_step"] > 0, est
         for sc, cell in d["loop"].items():
-            assert cell["double"]["same_outcomes"] and cell["double"]["max_loss_rel_diff"] < 1e-9, (est, sc)
+            # bit for bit (gsf-load from seed-ptheta-10 differed by 7.8e-13 while the bridge returned a command
+            # that the engine then limited a third time; templates/bridge.c)
+            assert cell["double"]["same_outcomes"] and cell["double"]["max_loss_rel_diff"] == 0.0, (est, sc)
             f, ref = cell["float"], cell["kernels"]
             for k in ("wrong_direction", "lost_lock"):
                 lo, hi = ref[k + "_ci95"]

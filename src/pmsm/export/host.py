@@ -208,7 +208,9 @@ def plugins(lib: HostLibrary) -> tuple:
     return est, ctrl
 
 
-def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs: tuple | None = None) -> dict:
+def closed_loop(
+    lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs: tuple | None = None, first_run: int = 0
+) -> dict:
     """A Monte Carlo study of the library closed around the scenario's plant (:func:`pmsm.simulation.run_study`,
     one thread: the library's state is static).
 
@@ -219,11 +221,14 @@ def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs
     scenario
         The scenario (prior, request, load, truth).
     runs
-        Runs ``0 .. runs - 1`` of ``seed`` (the same noise as the study of the compiled pair).
+        Runs ``first_run .. first_run + runs - 1`` of ``seed`` (the same noise as the study of the compiled
+        pair).
     seed
         The study seed.
     plugs
         :func:`plugins` of ``lib`` already compiled (a new pair is compiled otherwise).
+    first_run
+        The first run's index.
 
     Returns
     -------
@@ -235,6 +240,8 @@ def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs
 
     est, ctrl = plugs or plugins(lib)
     lib.indefinite()  # reset the counters
-    result = run_study(scenario, estimator=est, controller=ctrl, runs=runs, seed=seed, threads=1, block_size=1)
+    result = run_study(
+        scenario, estimator=est, controller=ctrl, runs=runs, seed=seed, threads=1, block_size=1, first_run=first_run
+    )
     steps, bad_runs = lib.indefinite()
     return {"result": result, "indefinite_steps": steps, "indefinite_runs": bad_runs}
