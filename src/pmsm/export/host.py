@@ -118,7 +118,7 @@ def build_host_library(
         (folder / name).write_text(text, encoding="utf-8")
     so = folder / f"libpmsm_{estimator}_{controller}_{real}.so"
     define = "-DPMSM_REAL_FLOAT" if real == "float" else "-DPMSM_REAL_DOUBLE"
-    cmd = [cc, *flags, "-fPIC", "-shared", define, "-o", str(so), "pmsm_drive.c", "bridge.c", "-lm"]
+    cmd = [cc, *flags, "-fPIC", "-shared", define, "-o", str(so), "bridge.c", "-lm"]  # bridge.c includes the source
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr}")
@@ -160,8 +160,10 @@ def plugins(lib: HostLibrary) -> tuple:
 
     The estimator's ``init`` is the library's ``pmsm_init`` followed by the sample ``y_0``, its ``step`` the
     library's update with ``y_{t+1}`` (predicting with the command the library returned, which is the ``u_t``
-    the engine passes); the controller's ``step`` is the library's command on that belief with ``ref[t]``.
-    Together they are ``pmsm_step``, split where the engine puts the plant in between.
+    the engine passes); the controller's ``step`` is the library's command on that belief with ``ref[t]``,
+    within the controller's own voltage limit, the engine then applying the inverter's (``bridge_command``
+    keeps the twice-limited command for the next prediction). Together they are ``pmsm_step``, split where
+    the engine puts its limit and the plant in between.
 
     Returns
     -------
@@ -207,7 +209,9 @@ def plugins(lib: HostLibrary) -> tuple:
     return est, ctrl
 
 
-def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs: tuple | None = None) -> dict:
+def closed_loop(
+    lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs: tuple | None = None, first_run: int = 0
+) -> dict:
     """A Monte Carlo study of the library closed around the scenario's plant (:func:`pmsm.loop.simulation.run_study`,
     one thread: the library's state is static).
 
@@ -218,11 +222,14 @@ def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs
     scenario
         The scenario (prior, request, load, truth).
     runs
-        Runs ``0 .. runs - 1`` of ``seed`` (the same noise as the study of the compiled pair).
+        Runs ``first_run .. first_run + runs - 1`` of ``seed`` (the same noise as the study of the compiled
+        pair).
     seed
         The study seed.
     plugs
         :func:`plugins` of ``lib`` already compiled (a new pair is compiled otherwise).
+    first_run
+        The first run's index.
 
     Returns
     -------
@@ -234,6 +241,8 @@ def closed_loop(lib: HostLibrary, scenario: str, runs: int, seed: int = 0, plugs
 
     est, ctrl = plugs or plugins(lib)
     lib.indefinite()  # reset the counters
-    result = run_study(scenario, estimator=est, controller=ctrl, runs=runs, seed=seed, threads=1, block_size=1)
+    result = run_study(
+        scenario, estimator=est, controller=ctrl, runs=runs, seed=seed, threads=1, block_size=1, first_run=first_run
+    )
     steps, bad_runs = lib.indefinite()
     return {"result": result, "indefinite_steps": steps, "indefinite_runs": bad_runs}
