@@ -40,12 +40,12 @@ import numpy as np
 from pmsm.estimators import ekf_load
 from pmsm.estimators.ekf import ekf_scratch, ekf_update
 from pmsm.estimators.ekf_load import ekf_load_predict, load_prior, publish4
-from pmsm.jit import kernel
+from pmsm.jit import inline_kernel, kernel
 from pmsm.params import DriveConfig
 from pmsm.plugins import Estimator
 from pmsm.transforms import wrap_angle
 
-__all__ = ["EKF_IMM", "IMMParams", "imm_init", "imm_step", "make_params"]
+__all__ = ["EKF_IMM", "IMMParams", "imm_cycle", "imm_init", "imm_step", "imm_work", "make_params"]
 
 Q_SLOW = 1e-10  # (N m)^2 per sample: a load that stays put
 Q_FAST = 3e-5  # (N m)^2 per sample: ekf-load's walk, which follows a step (docs/load.md)
@@ -153,15 +153,37 @@ def imm_init(p: IMMParams, x0, P0, y0, xh, Ph, st):
         P[k] = Px
     mu = p.mu0.copy()
     publish4(x, Px, xh, Ph)
-    work = (ekf_scratch(5), np.empty((N_MODES, 5)), np.empty((N_MODES, 5, 5)), np.empty(5), np.empty((3, N_MODES)))
-    return (X, P, mu, x, Px, work)
+    return (X, P, mu, x, Px, imm_work())
 
 
-@kernel
-def imm_step(p: IMMParams, xh, Ph, ws, u, y) -> float:
-    """One IMM cycle (module docstring): mixing, each mode's EKF with ``u_t`` and ``y_{t+1}``, mode
-    probabilities, the mixture published; returns the mixture's NIS."""
-    X, P, mu, x, Px, work = ws
+@inline_kernel
+def imm_cycle(p: IMMParams, X, P, mu, x, Px, work, u, y) -> tuple[float, float]:
+    """One IMM cycle in place (module docstring): mixing, each mode's EKF with ``u_t`` and ``y_{t+1}``, mode
+    probabilities, the moment-matched mixture into ``x``, ``Px``.
+
+    Parameters
+    ----------
+    p : IMMParams
+        The modes' filters and the Markov chain.
+    X, P : ndarray
+        The modes' posteriors, (2, 5) and (2, 5, 5), updated in place (states in A, rad/s, rad, N m).
+    mu : ndarray
+        (2,) the mode probabilities, updated in place.
+    x, Px : ndarray
+        (5,) and (5, 5): the mixture's moments, written.
+    work : tuple
+        The scratch of :func:`imm_work`.
+    u, y : ndarray
+        (2,) the applied voltage ``u_t`` [V] and the measured currents ``y_{t+1}`` [A].
+
+    Returns
+    -------
+    nis : float
+        The modes' NIS weighted by the predicted mode probabilities ``c`` (diagnostics).
+    loglik : float
+        ``log sum_j c_j N(r_j; 0, S_j)`` without the constant ``-log 2 pi``: the log-likelihood of ``y_{t+1}``
+        under the whole IMM, which weighs it as a component of a Gaussian sum (``gsf-imm``).
+    """
     scratch, X0, P0, d, v = work
     c, mix, loglik = v[0], v[1], v[2]
     R = p.R
@@ -198,8 +220,22 @@ def imm_step(p: IMMParams, xh, Ph, ws, u, y) -> float:
     for j in range(N_MODES):
         mu[j] /= total
     _moments(X, P, mu, x, Px, d)
+    return out, lmax + math.log(total)
+
+
+@kernel
+def imm_work():
+    """Scratch of one IMM cycle: the EKF's, the mixed priors, a 5-vector and the mode-probability rows."""
+    return (ekf_scratch(5), np.empty((N_MODES, 5)), np.empty((N_MODES, 5, 5)), np.empty(5), np.empty((3, N_MODES)))
+
+
+@kernel
+def imm_step(p: IMMParams, xh, Ph, ws, u, y) -> float:
+    """One IMM cycle (:func:`imm_cycle`), the mixture published; returns the mixture's NIS."""
+    X, P, mu, x, Px, work = ws
+    nis, _ = imm_cycle(p, X, P, mu, x, Px, work, u, y)
     publish4(x, Px, xh, Ph)
-    return out
+    return nis
 
 
 @kernel
