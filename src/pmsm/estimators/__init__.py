@@ -52,6 +52,10 @@ ESTIMATORS: Registry[Estimator] = Registry(
             "IMM of two load-aware EKFs (a nearly constant load and a jumping one); publishes T_L_hat",
             "pmsm.estimators.imm:EKF_IMM",
         ),
+        "gsf-imm": (
+            "Gaussian sum of up to 9 load IMMs (ekf-imm) over angle hypotheses; publishes T_L_hat",
+            "pmsm.estimators.gsf:GSF_IMM",
+        ),
         "mpf": (
             "marginalized particle filter: particles over (omega, theta), an exact KF for the currents in each",
             "pmsm.estimators.mpf:MPF",

@@ -45,8 +45,14 @@ Component filters. The bank is generic over its component: :func:`bank_init` spl
 angle at index 3), :func:`bank_step` runs the component's ``predict`` and ``update`` kernels on each live
 component, and merging matches moments over all n states. ``gsf`` is the bank over the 4-state EKF;
 ``gsf-load`` the bank over the load-aware EKF (:mod:`pmsm.estimators.ekf_load`, 5 states, the load at
-index 4), which publishes the mixture's load mean and variance as its AUX output. Both publish
-``mirror_mass``, the weight of the components whose angle lies within pi/2 of ``theta_hat + pi``.
+index 4), which publishes the mixture's load mean and variance as its AUX output; ``gsf-imm`` the bank
+whose components are the load IMM (:mod:`pmsm.estimators.imm`, two 5-state modes per angle hypothesis): each
+component's IMM cycle (:func:`pmsm.estimators.imm.imm_cycle`) writes its mixture into the bank's ``X[k]``,
+``P[k]`` and returns the IMM's own likelihood ``sum_j c_j N(r_j; 0, S_j)``, which weighs it; merging
+pairs the components as for the others (gated on their mixtures) and matches moments mode by mode, mode
+``m`` of component ``k`` weighted by ``w_k mu_k,m``. The bank's weighing (:func:`bank_weigh`) and
+publishing (:func:`bank_publish`) are shared by all three. All publish ``mirror_mass``, the weight of the
+components whose angle lies within pi/2 of ``theta_hat + pi``.
 
 Published belief. The mean and covariance the controllers see are the moments of the mixture taken in the
 chart centred on the heaviest component ``theta_ref``: ``d_k = x_k - xh`` with the angle part
@@ -64,7 +70,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.estimators import ekf_load
+from pmsm.estimators import ekf_load, imm
 from pmsm.estimators.ekf import ekf_predict, ekf_scratch, ekf_update
 from pmsm.estimators.ekf import make_params as ekf_make_params
 from pmsm.jit import inline_kernel, kernel
@@ -74,12 +80,17 @@ from pmsm.transforms import wrap_angle
 
 __all__ = [
     "GSF",
+    "GSF_IMM",
     "GSF_LOAD",
     "GSFParams",
     "bank_init",
+    "bank_publish",
     "bank_step",
+    "bank_weigh",
     "gaussian_sum_ekf",
     "gaussian_sum_ekf_load",
+    "gaussian_sum_imm",
+    "make_imm_params",
     "split_prior",
 ]
 
@@ -199,6 +210,54 @@ def make_load_params(
     return _bank_params(comp, M, split_sigma, prune, merge_gate, merge_every)
 
 
+def make_imm_params(
+    config: DriveConfig,
+    *,
+    M: int = N_COMPONENTS,
+    split_sigma: float = SPLIT_SIGMA,
+    prune: float = PRUNE,
+    merge_gate: float = MERGE_GATE,
+    merge_every: int = MERGE_EVERY,
+    q_slow: float = imm.Q_SLOW,
+    q_fast: float = imm.Q_FAST,
+    p_up: float = imm.P_UP,
+    p_down: float = imm.P_DOWN,
+    mu_fast: float = imm.MU_FAST,
+    P0_load: float = imm.P0_LOAD,
+) -> GSFParams:
+    """``gsf-imm``: the Gaussian sum over angle hypotheses whose components are ``ekf-imm`` filters.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (motor, noise) the filters use.
+    M : int
+        Number of components at the start, in [1, 10000].
+    split_sigma : float
+        Prior angle std up to which the prior is not split [rad], >= 0.
+    prune : float
+        Weight below which a component is dropped, in [0, 1/M).
+    merge_gate : float
+        Squared distance in angle and speed, against the pair's summed variances, below which two components
+        are merged, >= 0.
+    merge_every : int
+        Samples between merge passes, >= 1.
+    q_slow, q_fast, p_up, p_down, mu_fast, P0_load : float
+        Each component's IMM (:func:`pmsm.estimators.imm.make_params`): the slow and the fast load walk
+        [(N m)^2 per sample], the switching probabilities per sample, the fast mode's prior probability and
+        the load's prior variance [(N m)^2].
+
+    Returns
+    -------
+    GSFParams
+        The bank's parameters, ``comp`` the components' :class:`pmsm.estimators.imm.IMMParams`.
+    """
+    comp = imm.make_params(
+        config, q_slow=q_slow, q_fast=q_fast, p_up=p_up, p_down=p_down, mu_fast=mu_fast, P0_load=P0_load
+    )
+    return _bank_params(comp, M, split_sigma, prune, merge_gate, merge_every)
+
+
 @inline_kernel
 def _chart(X, w, alive) -> tuple[float, float]:
     """The heaviest component's angle ``theta_ref`` and the mixture's mean angle offset from it."""
@@ -240,36 +299,48 @@ def _publish(X, P, w, alive, xh, Ph, d) -> None:
                     Ph[i, j] += w[k] * (P[k, i, j] + d[i] * d[j])
 
 
+@inline_kernel
+def _near(X, P, i: int, j: int, gate: float) -> bool:
+    """Whether components ``i`` and ``j`` lie within ``gate`` of each other in angle and speed (the squared
+    differences against their summed variances)."""
+    dth = wrap_angle(X[j, 3] - X[i, 3])
+    dom = X[j, 2] - X[i, 2]
+    return not (dth * dth > gate * (P[i, 3, 3] + P[j, 3, 3]) or dom * dom > gate * (P[i, 2, 2] + P[j, 2, 2]))
+
+
+@inline_kernel
+def _merge_pair(xi, Pi, xj, Pj, a: float, b: float, di) -> None:
+    """Moment-match ``a N(xi, Pi) + b N(xj, Pj)`` (``a + b = 1``) into ``xi``, ``Pi`` in place, the angle
+    (index 3) difference wrapped; ``di`` is an n-vector of scratch."""
+    n = xi.shape[0]
+    dth = wrap_angle(xj[3] - xi[3])
+    for r in range(n):
+        di[r] = xj[r] - xi[r]
+    di[3] = dth
+    # merged mean = x_i + b * delta; covariance = a P_i + b P_j + a b delta delta'
+    for r in range(n):
+        for c in range(n):
+            Pi[r, c] = a * Pi[r, c] + b * Pj[r, c] + a * b * di[r] * di[c]
+    for r in range(n):
+        if r != 3:
+            xi[r] += b * di[r]
+    xi[3] = wrap_angle(xi[3] + b * dth)
+
+
 @kernel
 def _merge(X, P, w, alive, gate: float, di) -> None:
     """Merge pairs of live components closer than ``gate`` in angle and speed (moment matching over all
     their states)."""
     M = w.shape[0]
-    n = X.shape[1]
     for i in range(M):
         if not alive[i]:
             continue
         for j in range(i + 1, M):
-            if not alive[j]:
-                continue
-            dth = wrap_angle(X[j, 3] - X[i, 3])
-            dom = X[j, 2] - X[i, 2]
-            if dth * dth > gate * (P[i, 3, 3] + P[j, 3, 3]) or dom * dom > gate * (P[i, 2, 2] + P[j, 2, 2]):
+            if not alive[j] or not _near(X, P, i, j, gate):
                 continue
             wi, wj = w[i], w[j]
             ws = wi + wj
-            a, b = wi / ws, wj / ws
-            for r in range(n):
-                di[r] = X[j, r] - X[i, r]
-            di[3] = dth
-            # merged mean = X_i + b * delta; covariance = a P_i + b P_j + a b delta delta'
-            for r in range(n):
-                for c in range(n):
-                    P[i, r, c] = a * P[i, r, c] + b * P[j, r, c] + a * b * di[r] * di[c]
-            for r in range(n):
-                if r != 3:
-                    X[i, r] += b * di[r]
-            X[i, 3] = wrap_angle(X[i, 3] + b * dth)
+            _merge_pair(X[i], P[i], X[j], P[j], wi / ws, wj / ws, di)
             w[i] = ws
             w[j] = 0.0
             alive[j] = False
@@ -310,10 +381,9 @@ def bank_step(p: GSFParams, xh, Ph, ws, u, y, predict, update) -> float:
     (passed to a compiled call instead, a kernel from another module is a runtime pointer, which numba
     will not cache)."""
     X, P, w, alive, scratch, work = ws
-    loglik, d, count = work
+    loglik, d, _ = work
     M = w.shape[0]
     R = p.comp.R
-    lmax = -np.inf
     nis_mean = 0.0
     for k in range(M):
         if not alive[k]:
@@ -326,7 +396,23 @@ def bank_step(p: GSFParams, xh, Ph, ws, u, y, predict, update) -> float:
         nis = update(p.comp, xk, Pk, scratch, y)
         nis_mean += w[k] * nis
         loglik[k] = math.log(w[k]) - 0.5 * (nis + math.log(det))
-        if loglik[k] > lmax:
+    if bank_weigh(p, ws):
+        _merge(X, P, w, alive, p.merge_gate, d)
+    bank_publish(ws, xh, Ph)
+    return nis_mean
+
+
+@inline_kernel
+def bank_weigh(p: GSFParams, ws) -> bool:
+    """The Gaussian-sum update from the components' ``log w_k + log N(r_k; 0, S_k)`` (``ws``'s work row,
+    ``-inf`` for the dead): normalised weights, pruning below ``p.prune``, the step count; returns whether a
+    merge pass is due."""
+    _, _, w, alive, _, work = ws
+    loglik, _, count = work
+    M = w.shape[0]
+    lmax = -np.inf
+    for k in range(M):
+        if alive[k] and loglik[k] > lmax:
             lmax = loglik[k]
     total = 0.0
     for k in range(M):
@@ -340,15 +426,19 @@ def bank_step(p: GSFParams, xh, Ph, ws, u, y, predict, update) -> float:
                 alive[k] = False
                 w[k] = 0.0
     count[0] += 1.0
-    if int(count[0]) % p.merge_every == 0:
-        _merge(X, P, w, alive, p.merge_gate, d)
+    return int(count[0]) % p.merge_every == 0
+
+
+@inline_kernel
+def bank_publish(ws, xh, Ph) -> None:
+    """Renormalise the weights (after pruning and merging) and publish the mixture's moments."""
+    X, P, w, alive, _, work = ws
     total = 0.0
-    for k in range(M):
+    for k in range(w.shape[0]):
         total += w[k]
-    for k in range(M):
+    for k in range(w.shape[0]):
         w[k] /= total
-    _publish(X, P, w, alive, xh, Ph, d)
-    return nis_mean
+    _publish(X, P, w, alive, xh, Ph, work[1])
 
 
 @kernel
@@ -422,6 +512,77 @@ def gsf_load_aux(p: GSFParams, ws, out) -> None:
     out[2] = mirror_mass(ws)
 
 
+# --- gsf-imm: the bank over the load IMM (each angle hypothesis carries the two load modes) -----------
+
+
+@kernel
+def _merge_imm(X, P, w, alive, gate: float, di, XM, PM, MU, iw) -> None:
+    """:func:`_merge` for IMM components: a pair close in its mixtures' angle and speed is merged mode by mode
+    (mode ``m``'s posteriors weighted by ``w_k mu_k,m``), the mode probabilities pooled, and the merged IMM's
+    mixture recomputed into ``X[i]``, ``P[i]``."""
+    M = w.shape[0]
+    d = iw[3]
+    for i in range(M):
+        if not alive[i]:
+            continue
+        for j in range(i + 1, M):
+            if not alive[j] or not _near(X, P, i, j, gate):
+                continue
+            wi, wj = w[i], w[j]
+            ws = wi + wj
+            for m in range(imm.N_MODES):
+                a, b = wi * MU[i, m], wj * MU[j, m]
+                if a + b > 0.0:
+                    _merge_pair(XM[i, m], PM[i, m], XM[j, m], PM[j, m], a / (a + b), b / (a + b), di)
+                MU[i, m] = (a + b) / ws
+            imm._moments(XM[i], PM[i], MU[i], X[i], P[i], d)
+            w[i] = ws
+            w[j] = 0.0
+            alive[j] = False
+
+
+@kernel
+def gsf_imm_init(p: GSFParams, x0, P0, y0, xh, Ph, st):
+    """Split the 5-state prior (no load expected, variance ``P0_load``); every component's two modes start at
+    its part of the prior with the probabilities ``mu0``. Returns the bank, its component scratch
+    ``(XM (M, 2, 5), PM (M, 2, 5, 5), MU (M, 2), IMM work)``."""
+    x5, P5 = ekf_load.load_prior(p.comp.models[0], x0, P0)
+    M = p.M
+    XM = np.empty((M, imm.N_MODES, 5))
+    PM = np.empty((M, imm.N_MODES, 5, 5))
+    MU = np.empty((M, imm.N_MODES))
+    ws = bank_init(p, x5, P5, xh, Ph, (XM, PM, MU, imm.imm_work()))
+    X, P = ws[0], ws[1]
+    for k in range(M):
+        for m in range(imm.N_MODES):
+            XM[k, m] = X[k]
+            PM[k, m] = P[k]
+            MU[k, m] = p.comp.mu0[m]
+    return ws
+
+
+@kernel
+def gsf_imm_step(p: GSFParams, xh, Ph, ws, u, y) -> float:
+    """One step: each live component runs its IMM cycle (:func:`pmsm.estimators.imm.imm_cycle`), its mixture
+    into ``X[k]``, ``P[k]``; its weight is multiplied by the IMM's own likelihood ``sum_j c_j N(r_j; 0, S_j)``;
+    then the bank's pruning, merging (mode by mode) and the published moments."""
+    X, P, w, alive, modes, work = ws
+    XM, PM, MU, iw = modes
+    loglik, d, _ = work
+    nis_mean = 0.0
+    for k in range(w.shape[0]):
+        if not alive[k]:
+            loglik[k] = -np.inf
+            continue
+        nis, ll = imm.imm_cycle(p.comp, XM[k], PM[k], MU[k], X[k], P[k], iw, u, y)
+        nis_mean += w[k] * nis
+        loglik[k] = math.log(w[k]) + ll
+    if bank_weigh(p, ws):
+        _merge_imm(X, P, w, alive, p.merge_gate, d, XM, PM, MU, iw)
+    bank_publish(ws, xh, Ph)
+    return nis_mean
+
+
 GSF_OPTIONS = ("M", "split_sigma", "prune", "merge_gate", "merge_every")
 
 
@@ -456,5 +617,28 @@ def gaussian_sum_ekf_load(name: str = "gsf-load", **options: float) -> Estimator
     return _bank(name, description, gsf_load_init, gsf_load_step, make_load_params, options_, gsf_load_aux, **options)
 
 
+def gaussian_sum_imm(name: str = "gsf-imm", **options: float) -> Estimator:
+    """The Gaussian sum over angle hypotheses whose components are load IMMs (``ekf-imm``).
+
+    Parameters
+    ----------
+    name : str
+        The plug-in's name.
+    **options : float
+        :func:`make_imm_params`'s options: the bank's (``M``, ``split_sigma``, ``prune``, ``merge_gate``,
+        ``merge_every``) and the IMM's (``q_slow``, ``q_fast``, ``p_up``, ``p_down``, ``mu_fast``, ``P0_load``),
+        checked now. The registered ``gsf-imm`` uses the defaults.
+
+    Returns
+    -------
+    Estimator
+        The plug-in; it publishes the mixture's load mean and variance and ``mirror_mass`` as AUX.
+    """
+    description = "Gaussian sum of up to {M} load IMMs (ekf-imm) over angle hypotheses; publishes T_L_hat"
+    options_ = GSF_OPTIONS + imm.OPTIONS
+    return _bank(name, description, gsf_imm_init, gsf_imm_step, make_imm_params, options_, gsf_load_aux, **options)
+
+
 GSF = gaussian_sum_ekf()
 GSF_LOAD = gaussian_sum_ekf_load()
+GSF_IMM = gaussian_sum_imm()
