@@ -147,8 +147,10 @@ def test_ekf_load_with_no_load_variance_is_the_ekf_on_its_states(loaded_data):
 
 def _simulate_random_walk_load(co, config, x0, P0, q_load, P0_load, u, runs, rng):
     """Truths of the 5-state model (the load a random walk from N(0, P0_load)) driven by ``u`` (N, 2) in
-    open loop, and their measured currents: ``X`` (runs, N, 5), ``Y`` (runs, N, 2)."""
+    open loop, and their measured currents: ``X`` (runs, N, 5), ``Y`` (runs, N, 2). ``q_load`` is the walk's
+    variance per sample, a number or an array (runs, N) of each run's and sample's (a walk that switches)."""
     n = u.shape[0]
+    sd_load = np.sqrt(np.broadcast_to(q_load, (runs, n)))
     Q = config.noise.Q_array
     R = config.noise.R_array
     LQ = np.linalg.cholesky(Q)
@@ -170,7 +172,7 @@ def _simulate_random_walk_load(co, config, x0, P0, q_load, P0_load, u, runs, rng
             ]
         )
         nxt[:, :4] += rng.standard_normal((runs, 4)) @ LQ.T
-        nxt[:, 4] += rng.normal(0.0, math.sqrt(q_load), runs)
+        nxt[:, 4] += rng.normal(0.0, sd_load[:, k - 1], runs)
         nxt[:, 3] = wrap(nxt[:, 3])
         x = nxt
         X[:, k] = x

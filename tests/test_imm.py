@@ -20,8 +20,12 @@ from pmsm.simulation import simulate
 
 @pytest.fixture(scope="module")
 def step_data():
-    """A closed-loop run of load-step (0.5 N m at 1 s) from 0.95 s to 1.1 s: the measured currents and the
-    applied voltages (the last row, never applied, set to 0)."""
+    return load_step_record()
+
+
+def load_step_record():
+    """A closed-loop run of load-step (0.5 N m at 1 s) from 0.95 s to 1.1 s: the measured currents, the
+    applied voltages (the last row, never applied, set to 0) and ekf-load's belief at 0.95 s."""
     d = simulate("load-step", estimator="ekf-load", seed=4, horizon_s=1.1).data
     k0 = int(0.95 / 125e-6)
     y = np.column_stack([d["y_alpha"], d["y_beta"]])[k0:]
@@ -32,7 +36,10 @@ def step_data():
 
 
 def _reference_imm(p, x0, P0, y, u):
-    """Bar-Shalom's IMM cycle written out over filterpy's EKFs (mixing, filtering, mode update, output)."""
+    """Bar-Shalom's IMM cycle written out over filterpy's EKFs (mixing, filtering, mode update, output).
+
+    Returns the mixture's means (N, 5) and covariances (N, 5, 5), the mode probabilities (N, 2) and the
+    likelihood of each sample under the whole IMM, ``sum_j c_j N(r_j; 0, S_j)`` (N,; 1 at the prior)."""
     config = DriveConfig()
     models = [make_filterpy_load_ekf(x0, P0, config, m.q_load, m.P0_load) for m in p.models]
     mu = p.mu0.copy()
@@ -52,7 +59,12 @@ def _reference_imm(p, x0, P0, y, u):
             P += wk * (Pk + np.outer(e, e))
         return x, P
 
-    out_x, out_P, out_mu = [mixture([f.x.ravel() for f in models], [f.P for f in models], mu)[0]], [], [mu.copy()]
+    out_x, out_P, out_mu, out_lik = (
+        [mixture([f.x.ravel() for f in models], [f.P for f in models], mu)[0]],
+        [],
+        [mu.copy()],
+        [1.0],
+    )
     out_P.append(mixture([f.x.ravel() for f in models], [f.P for f in models], mu)[1])
     for k in range(1, y.shape[0]):
         c = Pi.T @ mu
@@ -69,7 +81,8 @@ def _reference_imm(p, x0, P0, y, u):
         out_x.append(x)
         out_P.append(P)
         out_mu.append(mu.copy())
-    return np.array(out_x), np.array(out_P), np.array(out_mu)
+        out_lik.append(c @ lik)
+    return np.array(out_x), np.array(out_P), np.array(out_mu), np.array(out_lik)
 
 
 @pytest.mark.parametrize("options", [{}, {"p_up": 1e-2, "p_down": 0.05, "mu_fast": 0.2}])
@@ -80,7 +93,7 @@ def test_ekf_imm_matches_an_imm_over_filterpy_ekfs(step_data, options):
     n = y.shape[0]
     xh, Ph, nis, aux = np.empty((n, 4)), np.empty((n, 4, 4)), np.empty(n), np.empty((n, len(AUX)))
     offline_kernel(EKF_IMM)(p, x0, P0, np.ascontiguousarray(y), np.ascontiguousarray(u), 0, xh, Ph, nis, aux)
-    xf, Pf, mu = _reference_imm(p, x0, P0, y, u)
+    xf, Pf, mu, _ = _reference_imm(p, x0, P0, y, u)
     np.testing.assert_allclose(xh[:, :3], xf[:, :3], rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(wrap(xh[:, 3] - xf[:, 3]), 0.0, atol=1e-9)
     np.testing.assert_allclose(Ph, Pf[:, :4, :4], rtol=1e-7, atol=1e-12)
