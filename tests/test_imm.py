@@ -85,7 +85,9 @@ def _reference_imm(p, x0, P0, y, u):
     return np.array(out_x), np.array(out_P), np.array(out_mu), np.array(out_lik)
 
 
-@pytest.mark.parametrize("options", [{}, {"p_up": 1e-2, "p_down": 0.05, "mu_fast": 0.2}])
+@pytest.mark.parametrize(
+    "options", [{}, {"p_up": 1e-2, "p_down": 0.05, "mu_fast": 0.2}, {"P0_load": 1e-6, "P0_load_fast": 1.0}]
+)
 def test_ekf_imm_matches_an_imm_over_filterpy_ekfs(step_data, options):
     y, u, x0 = step_data
     p = make_params(DriveConfig(), **options)
@@ -115,6 +117,7 @@ def test_ekf_imm_matches_an_imm_over_filterpy_ekfs(step_data, options):
         ({"p_down": math.nan}, "p_down"),
         ({"mu_fast": 2.0}, "mu_fast"),
         ({"P0_load": 0.0}, "P0_load"),
+        ({"P0_load_fast": -1.0}, "P0_load_fast"),
         ({"p_up": True}, "p_up"),
     ],
 )

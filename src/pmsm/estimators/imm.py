@@ -45,7 +45,7 @@ from pmsm.params import DriveConfig
 from pmsm.plugins import Estimator
 from pmsm.transforms import wrap_angle
 
-__all__ = ["EKF_IMM", "IMMParams", "imm_cycle", "imm_init", "imm_step", "imm_work", "make_params"]
+__all__ = ["EKF_IMM", "IMMParams", "imm_cycle", "imm_init", "imm_modes_prior", "imm_step", "imm_work", "make_params"]
 
 Q_SLOW = 1e-10  # (N m)^2 per sample: a load that stays put
 Q_FAST = 3e-5  # (N m)^2 per sample: ekf-load's walk, which follows a step (docs/load.md)
@@ -83,6 +83,7 @@ def make_params(
     p_down: float = P_DOWN,
     mu_fast: float = MU_FAST,
     P0_load: float = P0_LOAD,
+    P0_load_fast: float | None = None,
 ) -> IMMParams:
     """Parameters of ``ekf-imm``.
 
@@ -98,7 +99,10 @@ def make_params(
     mu_fast : float
         Prior probability of the fast mode, in [0, 1].
     P0_load : float
-        Prior variance of the load [(N m)^2], > 0.
+        Prior variance of the load [(N m)^2], > 0 (the slow mode's, and the fast mode's unless given).
+    P0_load_fast : float or None
+        The fast mode's prior load variance [(N m)^2], > 0; None: ``P0_load``. A broad one lets a load
+        present from the start be found by the fast mode while the slow mode expects none.
 
     Returns
     -------
@@ -110,10 +114,13 @@ def make_params(
     p_up = _check("p_up", p_up, 0.0, 0.999, "probability per sample of a switch slow -> fast")
     p_down = _check("p_down", p_down, 0.0, 0.999, "probability per sample of a switch fast -> slow")
     mu_fast = _check("mu_fast", mu_fast, 0.0, 1.0, "prior probability of the fast mode")
-    if not (isinstance(P0_load, int | float) and not isinstance(P0_load, bool) and 0.0 < P0_load < math.inf):
-        raise ValueError(f"P0_load (the load's prior variance, (N m)^2) must be > 0, got {P0_load!r}")
+    if P0_load_fast is None:
+        P0_load_fast = P0_load
+    for name, v in (("P0_load", P0_load), ("P0_load_fast", P0_load_fast)):
+        if not (isinstance(v, int | float) and not isinstance(v, bool) and 0.0 < v < math.inf):
+            raise ValueError(f"{name} (the load's prior variance, (N m)^2) must be > 0, got {v!r}")
     slow = ekf_load.make_params(config, q_load=q_slow, P0_load=float(P0_load))
-    fast = ekf_load.make_params(config, q_load=q_fast, P0_load=float(P0_load))
+    fast = ekf_load.make_params(config, q_load=q_fast, P0_load=float(P0_load_fast))
     Pi = np.array([[1.0 - p_up, p_up], [p_down, 1.0 - p_down]])
     return IMMParams((slow, fast), Pi, np.array([1.0 - mu_fast, mu_fast]), slow.R)
 
@@ -142,15 +149,29 @@ def _moments(X, P, w, x, Px, d) -> None:
 
 
 @kernel
-def imm_init(p: IMMParams, x0, P0, y0, xh, Ph, st):
-    """Both modes start at the 5-state prior ``N([x0, 0], blkdiag(P0, P0_load))`` with probabilities ``mu0``;
-    returns ``(X (2, 5), P (2, 5, 5), mu (2,), x (5,), Px (5, 5), work)``."""
-    x, Px = load_prior(p.models[0], x0, P0)
-    X = np.empty((N_MODES, 5))
-    P = np.empty((N_MODES, 5, 5))
+def imm_modes_prior(p: IMMParams, x, Px, X, P) -> None:
+    """Mode ``k`` starts at the 5-state prior ``N(x, Px)`` with the load variance ``Px[4, 4]`` replaced by its
+    own ``P0_load`` when the modes' differ (the load uncorrelated with the rest); ``Px[4, 4]`` becomes the
+    mixture's under ``mu0``. Equal priors leave ``Px`` as it is."""
     for k in range(N_MODES):
         X[k] = x
         P[k] = Px
+    p_slow, p_fast = p.models[0].P0_load, p.models[1].P0_load
+    if p_fast != p_slow:
+        P[0, 4, 4] = p_slow
+        P[1, 4, 4] = p_fast
+        Px[4, 4] = p.mu0[0] * p_slow + p.mu0[1] * p_fast
+
+
+@kernel
+def imm_init(p: IMMParams, x0, P0, y0, xh, Ph, st):
+    """Both modes start at the 5-state prior ``N([x0, 0], blkdiag(P0, P0_load))``, each with its own
+    ``P0_load``, with probabilities ``mu0``; returns ``(X (2, 5), P (2, 5, 5), mu (2,), x (5,), Px (5, 5),
+    work)``."""
+    x, Px = load_prior(p.models[0], x0, P0)
+    X = np.empty((N_MODES, 5))
+    P = np.empty((N_MODES, 5, 5))
+    imm_modes_prior(p, x, Px, X, P)
     mu = p.mu0.copy()
     publish4(x, Px, xh, Ph)
     return (X, P, mu, x, Px, imm_work())
@@ -246,7 +267,7 @@ def imm_aux(p: IMMParams, ws, out) -> None:
     out[2] = math.nan
 
 
-OPTIONS = ("q_slow", "q_fast", "p_up", "p_down", "mu_fast", "P0_load")
+OPTIONS = ("q_slow", "q_fast", "p_up", "p_down", "mu_fast", "P0_load", "P0_load_fast")
 
 EKF_IMM = Estimator(
     name="ekf-imm",
