@@ -148,7 +148,8 @@ def test_ekf_load_with_no_load_variance_is_the_ekf_on_its_states(loaded_data):
 def _simulate_random_walk_load(co, config, x0, P0, q_load, P0_load, u, runs, rng):
     """Truths of the 5-state model (the load a random walk from N(0, P0_load)) driven by ``u`` (N, 2) in
     open loop, and their measured currents: ``X`` (runs, N, 5), ``Y`` (runs, N, 2). ``q_load`` is the walk's
-    variance per sample, a number or an array (runs, N) of each run's and sample's (a walk that switches)."""
+    variance per sample, a number or an array (runs, N) of each run's and sample's (a walk that switches), and
+    ``P0_load`` a number or each run's (runs,)."""
     n = u.shape[0]
     sd_load = np.sqrt(np.broadcast_to(q_load, (runs, n)))
     Q = config.noise.Q_array
@@ -156,7 +157,9 @@ def _simulate_random_walk_load(co, config, x0, P0, q_load, P0_load, u, runs, rng
     LQ = np.linalg.cholesky(Q)
     LR = np.linalg.cholesky(R)
     X = np.empty((runs, n, 5))
-    x = np.column_stack([rng.multivariate_normal(x0, P0, size=runs), rng.normal(0, math.sqrt(P0_load), runs)])
+    x = np.column_stack(
+        [rng.multivariate_normal(x0, P0, size=runs), rng.normal(0, np.sqrt(np.broadcast_to(P0_load, (runs,))), runs)]
+    )
     x[:, 3] = wrap(x[:, 3])
     X[:, 0] = x
     for k in range(1, n):

@@ -13,13 +13,20 @@ from test_estimators import _band, wrap
 from test_gsf import mixture_moments
 from test_imm import _reference_imm, load_step_record
 
-from pmsm.estimators import imm
+from pmsm.estimators import gsf, imm
 from pmsm.estimators.gsf import _merge_imm, gaussian_sum_imm, gsf_imm_init, gsf_imm_step, make_imm_params
 from pmsm.params import DriveConfig, coeffs
 from pmsm.scenarios import get_scenario
 from pmsm.simulation import estimate_offline, run_study
 
 SWITCHING = {"p_up": 1e-3, "p_down": 1e-2, "mu_fast": 0.2}  # modes that switch within a short record
+# gsf-imm's own IMM defaults (the walks and p_down are ekf-imm's), passed to ekf-imm to compare like with like
+SUM_DEFAULTS = {
+    "p_up": gsf.IMM_P_UP,
+    "mu_fast": gsf.IMM_MU_FAST,
+    "P0_load": gsf.IMM_P0_LOAD,
+    "P0_load_fast": gsf.IMM_P0_LOAD_FAST,
+}
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +41,10 @@ def step_data():
 )  # one component; a prior narrower than split_sigma is one component too
 def test_one_component_is_ekf_imm_bit_for_bit(step_data, scenario, estimator):
     y, u, _ = step_data
-    xe, Pe, ne, ae = estimate_offline(y, u, estimator="ekf-imm", scenario=scenario, return_aux=True)
+    opts = SUM_DEFAULTS
+    xe, Pe, ne, ae = estimate_offline(
+        y, u, estimator="ekf-imm", scenario=scenario, estimator_options=opts, return_aux=True
+    )
     xg, Pg, ng, ag = estimate_offline(y, u, estimator=estimator, scenario=scenario, return_aux=True)
     np.testing.assert_array_equal(xg, xe)
     np.testing.assert_array_equal(Pg, Pe)
@@ -44,7 +54,7 @@ def test_one_component_is_ekf_imm_bit_for_bit(step_data, scenario, estimator):
     assert ae[-1, 0] == pytest.approx(0.5, abs=0.15)  # the record holds the step, which the load estimate follows
 
 
-@pytest.mark.parametrize("options", [{}, SWITCHING])
+@pytest.mark.parametrize("options", [{}, SWITCHING, {"P0_load": 1e-6, "P0_load_fast": 1.0}])
 def test_weights_follow_the_gaussian_sum_update_over_independent_imms(step_data, options):
     """No pruning or merging, the angle unknown (P_theta = 10, 5 components): each component is the IMM cycle
     written out over filterpy's EKFs (tests/test_imm.py), its weight multiplied every sample by that IMM's
@@ -127,9 +137,10 @@ def test_merge_of_imm_components_matches_moments_mode_by_mode():
 
 def test_gsf_imm_is_consistent_where_its_model_is_the_truth(step_data):
     """The truth is the filter's own model: the angle drawn from the prior (P_theta = 1, so the prior is
-    split into 9 components), the load from N(0, P0_load), and a load walk whose variance switches between
-    q_slow and q_fast along the Markov chain of the IMM (``SWITCHING``: about two jumps per run), in open
-    loop under a recorded voltage. The NEES over all 5 states of the mixture's moments, time-averaged per
+    split into 9 components), the initial load mode from ``mu0`` and the load from that mode's prior
+    (``P0_load`` 1e-6 or ``P0_load_fast`` 1 (N m)^2, the defaults), and a load walk whose variance switches
+    between q_slow and q_fast along the Markov chain of the IMM (``SWITCHING``: about two jumps per run), in
+    open loop under a recorded voltage. The NEES over all 5 states of the mixture's moments, time-averaged per
     run, has its mean over 100 runs of 0.25 s in the 99 % CLT band (test_estimators._band), as does the load's
     alone. (The IMM and the Gaussian sum are approximations of the exact posterior; these are the measured
     margins at seed 8, not a proof.)"""
@@ -147,7 +158,7 @@ def test_gsf_imm_is_consistent_where_its_model_is_the_truth(step_data):
     for k in range(1, steps):
         modes[:, k] = np.where(rng.random(runs) < Pi[modes[:, k - 1], 1], 1, 0)
     q = np.where(modes == 1, p.comp.models[1].q_load, p.comp.models[0].q_load)
-    P0_load = p.comp.models[0].P0_load
+    P0_load = np.where(modes[:, 0] == 1, p.comp.models[1].P0_load, p.comp.models[0].P0_load)  # the mode's prior
     X, Y = _simulate_random_walk_load(co, config, sc.x0, sc.P0, q, P0_load, u, runs, rng)
     assert np.mean(np.diff(modes, axis=1) == 1) * steps > 1.0  # jumps happen
     nees5, nees_load = np.empty(runs), np.empty(runs)
@@ -182,6 +193,7 @@ def test_gsf_imm_is_consistent_where_its_model_is_the_truth(step_data):
         ({"p_up": 1.0}, "p_up"),
         ({"mu_fast": math.nan}, "mu_fast"),
         ({"P0_load": 0.0}, "P0_load"),
+        ({"P0_load_fast": math.inf}, "P0_load_fast"),
     ],
 )
 def test_bad_gsf_imm_options_are_refused_in_one_line(options, message):

@@ -100,6 +100,13 @@ PRUNE = 1e-6
 MERGE_GATE = 0.5
 SPLIT_SIGMA = 0.25  # rad: a prior angle std up to this is one EKF (the linearisation holds over it)
 MERGE_EVERY = 8
+# gsf-imm's load IMM, tuned on seed 1000 (docs/load.md, 'gsf-imm'; PI, 50 runs per cell): the slow mode expects no
+# load (prior std 1 mN m), the fast mode may find one present from the start (prior std 1 N m: with ekf-imm's
+# single prior of 1e-4 (N m)^2, 20 of 50 load-constant runs turned backwards), jumps rarer than ekf-imm's.
+IMM_P0_LOAD = 1e-6  # (N m)^2: the slow mode's prior load variance
+IMM_P0_LOAD_FAST = 1.0  # (N m)^2: the fast mode's
+IMM_P_UP = 1e-6  # per sample: slow -> fast
+IMM_MU_FAST = 1e-3  # prior probability of the fast mode
 
 
 class GSFParams(NamedTuple):
@@ -220,10 +227,11 @@ def make_imm_params(
     merge_every: int = MERGE_EVERY,
     q_slow: float = imm.Q_SLOW,
     q_fast: float = imm.Q_FAST,
-    p_up: float = imm.P_UP,
+    p_up: float = IMM_P_UP,
     p_down: float = imm.P_DOWN,
-    mu_fast: float = imm.MU_FAST,
-    P0_load: float = imm.P0_LOAD,
+    mu_fast: float = IMM_MU_FAST,
+    P0_load: float = IMM_P0_LOAD,
+    P0_load_fast: float | None = IMM_P0_LOAD_FAST,
 ) -> GSFParams:
     """``gsf-imm``: the Gaussian sum over angle hypotheses whose components are ``ekf-imm`` filters.
 
@@ -242,10 +250,12 @@ def make_imm_params(
         are merged, >= 0.
     merge_every : int
         Samples between merge passes, >= 1.
-    q_slow, q_fast, p_up, p_down, mu_fast, P0_load : float
+    q_slow, q_fast, p_up, p_down, mu_fast, P0_load, P0_load_fast : float
         Each component's IMM (:func:`pmsm.estimators.imm.make_params`): the slow and the fast load walk
         [(N m)^2 per sample], the switching probabilities per sample, the fast mode's prior probability and
-        the load's prior variance [(N m)^2].
+        the load's prior variance in the slow and the fast mode [(N m)^2] (``P0_load_fast`` None: ``P0_load``).
+        The defaults are ekf-imm's walks and ``p_down``, with ``p_up``, ``mu_fast`` and the two priors
+        tuned for the sum (``IMM_*`` above).
 
     Returns
     -------
@@ -253,7 +263,14 @@ def make_imm_params(
         The bank's parameters, ``comp`` the components' :class:`pmsm.estimators.imm.IMMParams`.
     """
     comp = imm.make_params(
-        config, q_slow=q_slow, q_fast=q_fast, p_up=p_up, p_down=p_down, mu_fast=mu_fast, P0_load=P0_load
+        config,
+        q_slow=q_slow,
+        q_fast=q_fast,
+        p_up=p_up,
+        p_down=p_down,
+        mu_fast=mu_fast,
+        P0_load=P0_load,
+        P0_load_fast=P0_load_fast,
     )
     return _bank_params(comp, M, split_sigma, prune, merge_gate, merge_every)
 
@@ -554,9 +571,8 @@ def gsf_imm_init(p: GSFParams, x0, P0, y0, xh, Ph, st):
     ws = bank_init(p, x5, P5, xh, Ph, (XM, PM, MU, imm.imm_work()))
     X, P = ws[0], ws[1]
     for k in range(M):
+        imm.imm_modes_prior(p.comp, X[k], P[k], XM[k], PM[k])  # the load is not split: its variance is P0_load
         for m in range(imm.N_MODES):
-            XM[k, m] = X[k]
-            PM[k, m] = P[k]
             MU[k, m] = p.comp.mu0[m]
     return ws
 
