@@ -202,3 +202,18 @@ def test_bad_gsf_imm_options_are_refused_in_one_line(options, message):
     assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match=message):
         run_study("load-step", estimator="gsf-imm", runs=1, horizon_s=0.01, estimator_options=options)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "first", "runs"),
+    [("seed-ptheta-10", 13, 1), ("seed-ptheta-10", 107, 1), ("seed-ptheta-10", 124, 1), ("load-constant", 0, 5)],
+)
+def test_gsf_imm_keeps_the_runs_ekf_imm_loses(scenario, first, runs):
+    """PI, seed 0: runs in which the single IMM turns backwards (at P_theta = 10 it locks onto the mirror; on
+    load-constant it explains the load by an angle error: 4 of runs 0 to 4) keep their direction and lock
+    with the Gaussian sum over IMMs (docs/load.md, 'gsf-imm')."""
+    kw = dict(controller="pi", runs=runs, seed=0, first_run=first, threads=1)
+    single = run_study(scenario, estimator="ekf-imm", **kw).per_run
+    summed = run_study(scenario, estimator="gsf-imm", **kw).per_run
+    assert single["wrong_direction"].sum() == (1 if runs == 1 else 4)
+    assert summed["wrong_direction"].sum() == 0 and summed["lost_lock"].sum() == 0
