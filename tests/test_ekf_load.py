@@ -334,7 +334,9 @@ def test_bad_gsf_load_options_are_refused(options, message):
 
 @pytest.mark.parametrize(
     ("controller", "estimator"),
-    [(c, "ekf-load") for c in ("pi", "lqg", "cautious", "dual")] + [(c, "gsf-load") for c in ("pi", "cautious")],
+    [(c, "ekf-load") for c in ("pi", "lqg", "cautious", "dual")]
+    + [(c, "gsf-load") for c in ("pi", "cautious")]
+    + [(c, "gsf-imm") for c in ("cautious", "dual")],
 )  # each pair compiles a closed loop (~20 s): the Gaussian sum with PI and with the covariance-aware cautious
 def test_every_controller_runs_on_the_load_aware_estimators(controller, estimator):
     res = run_study("load-constant", estimator=estimator, controller=controller, runs=2, horizon_s=0.05, seed=0)
