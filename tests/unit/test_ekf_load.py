@@ -147,14 +147,19 @@ def test_ekf_load_with_no_load_variance_is_the_ekf_on_its_states(loaded_data):
 
 def _simulate_random_walk_load(co, config, x0, P0, q_load, P0_load, u, runs, rng):
     """Truths of the 5-state model (the load a random walk from N(0, P0_load)) driven by ``u`` (N, 2) in
-    open loop, and their measured currents: ``X`` (runs, N, 5), ``Y`` (runs, N, 2)."""
+    open loop, and their measured currents: ``X`` (runs, N, 5), ``Y`` (runs, N, 2). ``q_load`` is the walk's
+    variance per sample, a number or an array (runs, N) of each run's and sample's (a walk that switches), and
+    ``P0_load`` a number or each run's (runs,)."""
     n = u.shape[0]
+    sd_load = np.sqrt(np.broadcast_to(q_load, (runs, n)))
     Q = config.noise.Q_array
     R = config.noise.R_array
     LQ = np.linalg.cholesky(Q)
     LR = np.linalg.cholesky(R)
     X = np.empty((runs, n, 5))
-    x = np.column_stack([rng.multivariate_normal(x0, P0, size=runs), rng.normal(0, math.sqrt(P0_load), runs)])
+    x = np.column_stack(
+        [rng.multivariate_normal(x0, P0, size=runs), rng.normal(0, np.sqrt(np.broadcast_to(P0_load, (runs,))), runs)]
+    )
     x[:, 3] = wrap(x[:, 3])
     X[:, 0] = x
     for k in range(1, n):
@@ -170,7 +175,7 @@ def _simulate_random_walk_load(co, config, x0, P0, q_load, P0_load, u, runs, rng
             ]
         )
         nxt[:, :4] += rng.standard_normal((runs, 4)) @ LQ.T
-        nxt[:, 4] += rng.normal(0.0, math.sqrt(q_load), runs)
+        nxt[:, 4] += rng.normal(0.0, sd_load[:, k - 1], runs)
         nxt[:, 3] = wrap(nxt[:, 3])
         x = nxt
         X[:, k] = x
@@ -329,7 +334,9 @@ def test_bad_gsf_load_options_are_refused(options, message):
 
 @pytest.mark.parametrize(
     ("controller", "estimator"),
-    [(c, "ekf-load") for c in ("pi", "lqg", "cautious", "dual")] + [(c, "gsf-load") for c in ("pi", "cautious")],
+    [(c, "ekf-load") for c in ("pi", "lqg", "cautious", "dual")]
+    + [(c, "gsf-load") for c in ("pi", "cautious")]
+    + [(c, "gsf-imm") for c in ("cautious", "dual")],
 )  # each pair compiles a closed loop (~20 s): the Gaussian sum with PI and with the covariance-aware cautious
 def test_every_controller_runs_on_the_load_aware_estimators(controller, estimator):
     res = run_study("load-constant", estimator=estimator, controller=controller, runs=2, horizon_s=0.05, seed=0)
