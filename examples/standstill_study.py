@@ -1,13 +1,14 @@
 """The standstill scenario (issue 22): does any estimator and controller hold the rotor where there is no back-EMF?
 
-Reads the study store of ``studies/standstill.toml`` (every estimator with PI, cautious and dual, 1,000 runs,
-seed 0) and replays the first ``REPLAY`` runs of each cell sample by sample (:func:`pmsm.simulate`, the same
+Reads the study stores of ``studies/standstill.toml`` and ``studies/standstill_gsf_imm.toml`` (every
+estimator with PI, cautious and dual, 1,000 runs, seed 0, the same runs in both) and replays the first ``REPLAY`` runs of each cell sample by sample (:func:`pmsm.simulate`, the same
 runs bit for bit) for what the per-run rows do not hold: the wrapped angle error at the end (3 s), the true
 speed there, how far the rotor turned after the request went to zero, and the probing current (the RMS of the
 d current in the true rotor frame after 0.5 s, which carries no torque). Writes docs/results/standstill.json
 and the table of docs/standstill.md.
 
     pmsm study run studies/standstill.toml --out docs/results/standstill_study
+    pmsm study run studies/standstill_gsf_imm.toml --out docs/results/standstill_gsf_imm_study
     python examples/standstill_study.py
 """
 
@@ -25,7 +26,7 @@ from pmsm.report.tables import replace_block
 from pmsm.studies.results import store_records
 
 ROOT = Path(__file__).resolve().parents[1]
-STORE = ROOT / "docs" / "results" / "standstill_study"
+STORES = [ROOT / "docs" / "results" / "standstill_study", ROOT / "docs" / "results" / "standstill_gsf_imm_study"]
 OUT = ROOT / "docs" / "results" / "standstill.json"
 DOC = ROOT / "docs" / "standstill.md"
 REPLAY = 200
@@ -85,7 +86,7 @@ def main() -> None:
     ap.add_argument("--replay", type=int, default=REPLAY, help="runs replayed per cell")
     args = ap.parse_args()
     cells = []
-    records, _ = store_records(STORE)
+    records = [r for store in STORES for r in store_records(store)[0]]
     for r in records:
         rec = {k: r[k] for k in KEEP}
         cells.append({"record": rec, "replay": replay(r["controller"], r["estimator"], args.replay, r["seed"])})

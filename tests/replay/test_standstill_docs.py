@@ -30,7 +30,7 @@ def test_standstill_table_is_rendered_from_the_stored_figures():
 def test_standstill_figures_are_the_stored_studys():
     from pmsm.studies.results import store_records
 
-    records, _ = store_records(ROOT / "docs" / "results" / "standstill_study")
+    records = [r for s in _example().STORES for r in store_records(s)[0]]
     stored = {
         (c["record"]["controller"], c["record"]["estimator"]): c["record"]
         for c in json.loads(DATA.read_text())["cells"]

@@ -5,7 +5,8 @@ another cell's loop (the README baseline's ``oracle`` cells once held PI's runs)
 Reduced size: the first two runs of every cell. The robustness study's grid also drops its LQ controllers
 here: its 5 estimators x 3 controllers on four kinds of truth are 60 closed loops to compile, about 20 min of
 one core, while its PI cells (65, on the same truths and estimators) exercise the same study, store and report
-path."""
+path. The standstill studies drop theirs for the same reason (their load-aware LQ loops are compiled nowhere
+else in the suite)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ from pmsm.studies.store import Store
 
 ROOT = Path(__file__).resolve().parents[2]
 FIRST_RUNS = 2
+#: Study files whose LQ cells are left out here (module docstring).
+PI_ONLY = ("robustness", "standstill", "standstill_gsf_imm")
 
 
 def _pmsm(*args: str) -> subprocess.CompletedProcess:
@@ -31,7 +34,7 @@ def _pmsm(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("path", sorted((ROOT / "studies").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_study_file_runs_and_its_report_replays(tmp_path, path):
     out = tmp_path / "store"
-    if path.stem == "robustness":  # module docstring
+    if path.stem in PI_ONLY:  # module docstring
         text = re.sub(r"(?m)^controllers = \[.*\]$", 'controllers = ["pi"]', path.read_text())
         assert 'controllers = ["pi"]' in text
         path = tmp_path / path.name
