@@ -36,8 +36,6 @@ TODO_MODULES = {
     "pmsm.loop.blocks",
     "pmsm.cli.export",
     "pmsm.loop.engine",
-    "pmsm.estimators",  # the package's __init__
-    "pmsm.estimators.ekf_load",
     "pmsm.estimators.gsf",
     "pmsm.estimators.imm",
     "pmsm.export",

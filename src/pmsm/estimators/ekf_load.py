@@ -60,13 +60,27 @@ P0_LOAD = 1.0  # (N m)^2: prior variance of the load (std 1 N m, about 0.84 A of
 
 
 class EKFLoadParams(NamedTuple):
-    """The EKF's parameters (same field names, so the EKF's kernels take it) plus the load's model."""
+    """The EKF's parameters (same field names, so the EKF's kernels take it) plus the load's model.
+
+    Attributes
+    ----------
+    co : Coeffs
+        The drive's discrete coefficients (:func:`pmsm.model.params.coeffs`).
+    Q : ndarray
+        Process noise of the 4 motor states, shape (4, 4) [A^2, A^2, (rad/s)^2, rad^2 on the diagonal].
+    R : ndarray
+        Sensor noise, shape (2, 2) [A^2].
+    q_load : float
+        Variance of the load's random walk per step [(N m)^2]: how fast the estimate follows a change.
+    P0_load : float
+        Prior variance of the load [(N m)^2]: how large a load may be at the start.
+    """
 
     co: Coeffs
-    Q: np.ndarray  # (4, 4) process noise of the 4 motor states
-    R: np.ndarray  # (2, 2)
-    q_load: float  # variance of the load's random walk per step [(N m)^2]
-    P0_load: float  # prior variance of the load [(N m)^2]
+    Q: np.ndarray
+    R: np.ndarray
+    q_load: float
+    P0_load: float
 
 
 def check_load_options(q_load: float, P0_load: float) -> tuple[float, float]:
@@ -82,13 +96,54 @@ def check_load_options(q_load: float, P0_load: float) -> tuple[float, float]:
 
 
 def make_params(config: DriveConfig, *, q_load: float = Q_LOAD, P0_load: float = P0_LOAD) -> EKFLoadParams:
+    """The 5-state filter's parameters: the EKF's (:func:`pmsm.estimators.ekf.make_params`) plus the load's model.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (the filters' and controllers' model).
+    q_load : float
+        Variance of the load's random walk per step [(N m)^2]; the default is tuned on seed 1000
+        (docs/load.md). Larger follows a load step faster and lets more noise into the speed estimate.
+    P0_load : float
+        Prior variance of the load [(N m)^2]; the default, std 1 N m, is about 0.84 A of torque current.
+
+    Returns
+    -------
+    EKFLoadParams
+        The parameters.
+
+    Raises
+    ------
+    ValueError
+        Where ``q_load`` or ``P0_load`` is not a finite number in its physical range (:mod:`pmsm.model.bounds`).
+    """
     q_load, P0_load = check_load_options(q_load, P0_load)
     return EKFLoadParams(coeffs(config), config.noise.Q_array, config.noise.R_array, q_load, P0_load)
 
 
 @kernel
 def load_prior(p: EKFLoadParams, x0, P0):
-    """The 5-state prior ``N([x0, 0], blkdiag(P0, P0_load))`` as new arrays (angle wrapped)."""
+    """The 5-state prior ``N([x0, 0], blkdiag(P0, P0_load))`` as new arrays (angle wrapped).
+
+    No load is expected at the start; ``P0_load`` says how large one may be.
+
+    Parameters
+    ----------
+    p : EKFLoadParams
+        The filter's parameters (its ``P0_load``).
+    x0 : ndarray
+        Prior mean of the 4 motor states, shape (4,) [A, A, rad/s, rad].
+    P0 : ndarray
+        Prior covariance of the 4 motor states, shape (4, 4).
+
+    Returns
+    -------
+    x : ndarray
+        Mean ``[i_alpha, i_beta, omega, theta, T_L]``, shape (5,) [A, A, rad/s, rad, N m].
+    P : ndarray
+        Covariance, shape (5, 5).
+    """
     x = np.zeros(5)
     P = np.zeros((5, 5))
     for i in range(4):
@@ -102,7 +157,24 @@ def load_prior(p: EKFLoadParams, x0, P0):
 
 @inline_kernel
 def ekf_load_predict(p: EKFLoadParams, x, P, ws, u) -> None:
-    """Time update of the 5-state filter in place (module docstring); ``ws`` = :func:`ekf_scratch` (5)."""
+    """Time update of the 5-state filter in place (module docstring); ``ws`` = :func:`ekf_scratch` (5).
+
+    The 4-state part is :func:`pmsm.estimators.ekf.predict4` driven by the load estimate; the load's cross
+    terms are added after it, so the 5x5 product is never formed.
+
+    Parameters
+    ----------
+    p : EKFLoadParams
+        The filter's parameters.
+    x : ndarray
+        State ``x(t|t)``, shape (5,) [A, A, rad/s, rad, N m]; overwritten with ``x(t+1|t)``.
+    P : ndarray
+        Covariance, shape (5, 5); overwritten with the predicted one.
+    ws : tuple of ndarray
+        Scratch arrays, :func:`pmsm.estimators.ekf.ekf_scratch` ``(5)``.
+    u : ndarray
+        The applied voltage ``[u_alpha, u_beta]``, shape (2,) [V].
+    """
     co = p.co
     J = jacobian_terms(co, x)
     l = co.load
