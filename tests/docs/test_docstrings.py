@@ -36,7 +36,6 @@ TODO_MODULES = {
     "pmsm.loop.blocks",
     "pmsm.cli.export",
     "pmsm.loop.engine",
-    "pmsm.estimators.gsf",
     "pmsm.estimators.imm",
     "pmsm.export",
     "pmsm.export.arm",

@@ -110,19 +110,60 @@ IMM_MU_FAST = 1e-3  # prior probability of the fast mode
 
 
 class GSFParams(NamedTuple):
-    comp: tuple  # the component filter's parameters (EKFParams, EKFLoadParams): any NamedTuple with R
-    M: int  # number of components at the start
-    split_sigma: float  # prior angle std (rad) up to which the prior is not split
-    prune: float  # weight below which a component is dropped
-    merge_gate: float  # Mahalanobis distance^2 (angle and speed) below which two components are merged
-    merge_every: int  # steps between merge passes
+    """Parameters of a Gaussian sum (Alspach and Sorenson 1972): its component filter's and the bank's.
+
+    Attributes
+    ----------
+    comp : tuple
+        The component filter's parameters (``EKFParams``, ``EKFLoadParams``, ``IMMParams``): any NamedTuple
+        with the sensor noise ``R`` (2, 2) [A^2].
+    M : int
+        Number of components at the start, in [1, 10000]. The default, 9, is odd: the grid then holds the
+        prior mean and no point sits pi away from it.
+    split_sigma : float
+        Prior angle std up to which the prior is not split [rad], >= 0: one EKF linearises well over it.
+    prune : float
+        Weight below which a component is dropped for good [-], in [0, 1/M).
+    merge_gate : float
+        Squared distance in angle and speed, against the pair's summed variances, below which two components
+        are merged [-], >= 0.
+    merge_every : int
+        Samples between merge passes, >= 1.
+    """
+
+    comp: tuple
+    M: int
+    split_sigma: float
+    prune: float
+    merge_gate: float
+    merge_every: int
 
 
 @kernel
 def split_prior(x0, P0, M: int, split_sigma: float, X, P, w) -> None:
-    """Split ``N(x0, P0)`` (n states, the angle at index 3) along the angle into ``M`` components (module
-    docstring): means ``X`` (M, n), covariances ``P`` (M, n, n), normalised weights ``w`` (M,). A prior with
-    angle std ``<= split_sigma`` stays one component (the others get weight 0)."""
+    """Split ``N(x0, P0)`` (n states, the angle at index 3) along the angle into ``M`` components.
+
+    The grid, its weights and the components' conditional moments are those of the module docstring: the
+    mixture has the prior's mean and covariance. A prior with angle std ``<= split_sigma`` stays one component
+    (the others get weight 0), so that the bank is then the component filter, bit for bit.
+
+    Parameters
+    ----------
+    x0 : ndarray
+        Prior mean, shape (n,), the angle at index 3 [rad].
+    P0 : ndarray
+        Prior covariance, shape (n, n).
+    M : int
+        Number of components.
+    split_sigma : float
+        Angle std up to which the prior is not split [rad].
+    X : ndarray
+        The components' means, shape (M, n), written.
+    P : ndarray
+        The components' covariances, shape (M, n, n), written.
+    w : ndarray
+        The components' normalised weights, shape (M,), written [-].
+    """
     ns = X.shape[1]
     var = P0[3, 3]
     sigma = math.sqrt(var)
@@ -197,7 +238,35 @@ def make_params(
     merge_gate: float = MERGE_GATE,
     merge_every: int = MERGE_EVERY,
 ) -> GSFParams:
-    """``gsf``: the Gaussian sum over the 4-state EKF."""
+    """``gsf``: the Gaussian sum over the 4-state EKF.
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (motor, noise) the filters use.
+    M : int
+        Number of components at the start, in [1, 10000]. The default, 9, is odd: the grid then holds the
+        prior mean and no point sits pi away from it.
+    split_sigma : float
+        Prior angle std up to which the prior is not split [rad], >= 0: one EKF linearises well over it.
+    prune : float
+        Weight below which a component is dropped for good [-], in [0, 1/M).
+    merge_gate : float
+        Squared distance in angle and speed, against the pair's summed variances, below which two components
+        are merged [-], >= 0.
+    merge_every : int
+        Samples between merge passes, >= 1.
+
+    Returns
+    -------
+    GSFParams
+        The bank's parameters, ``comp`` the components' :class:`pmsm.estimators.ekf.EKFParams`.
+
+    Raises
+    ------
+    ValueError
+        Where an option lies outside its range (one line saying what to pass instead).
+    """
     return _bank_params(ekf_make_params(config), M, split_sigma, prune, merge_gate, merge_every)
 
 
@@ -212,7 +281,39 @@ def make_load_params(
     q_load: float = ekf_load.Q_LOAD,
     P0_load: float = ekf_load.P0_LOAD,
 ) -> GSFParams:
-    """``gsf-load``: the Gaussian sum over the load-aware EKF (:mod:`pmsm.estimators.ekf_load`)."""
+    """``gsf-load``: the Gaussian sum over the load-aware EKF (:mod:`pmsm.estimators.ekf_load`).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        The nominal drive (motor, noise) the filters use.
+    M : int
+        Number of components at the start, in [1, 10000]. The default, 9, is odd: the grid then holds the
+        prior mean and no point sits pi away from it.
+    split_sigma : float
+        Prior angle std up to which the prior is not split [rad], >= 0: one EKF linearises well over it.
+    prune : float
+        Weight below which a component is dropped for good [-], in [0, 1/M).
+    merge_gate : float
+        Squared distance in angle and speed, against the pair's summed variances, below which two components
+        are merged [-], >= 0.
+    merge_every : int
+        Samples between merge passes, >= 1.
+    q_load : float
+        Variance of each component's load random walk per step [(N m)^2].
+    P0_load : float
+        Prior variance of the load [(N m)^2]; the load is not split, every component starts with it.
+
+    Returns
+    -------
+    GSFParams
+        The bank's parameters, ``comp`` the components' :class:`pmsm.estimators.ekf_load.EKFLoadParams`.
+
+    Raises
+    ------
+    ValueError
+        Where an option lies outside its range (one line saying what to pass instead).
+    """
     comp = ekf_load.make_params(config, q_load=q_load, P0_load=P0_load)
     return _bank_params(comp, M, split_sigma, prune, merge_gate, merge_every)
 
@@ -244,10 +345,10 @@ def make_imm_params(
     split_sigma : float
         Prior angle std up to which the prior is not split [rad], >= 0.
     prune : float
-        Weight below which a component is dropped, in [0, 1/M).
+        Weight below which a component is dropped [-], in [0, 1/M).
     merge_gate : float
         Squared distance in angle and speed, against the pair's summed variances, below which two components
-        are merged, >= 0.
+        are merged [-], >= 0.
     merge_every : int
         Samples between merge passes, >= 1.
     q_slow, q_fast, p_up, p_down, mu_fast, P0_load, P0_load_fast : float
@@ -365,8 +466,31 @@ def _merge(X, P, w, alive, gate: float, di) -> None:
 
 @kernel
 def bank_init(p: GSFParams, x0, P0, xh, Ph, scratch):
-    """Split the component filter's prior ``N(x0, P0)`` (n states) and publish it; returns the bank
-    ``(X, P, w, alive, scratch, work)``, ``scratch`` being the component filter's own work arrays."""
+    """Split the component filter's prior ``N(x0, P0)`` (n states) and publish it.
+
+    Components split off with a weight at or below ``p.prune`` start dead; the others are renormalised.
+
+    Parameters
+    ----------
+    p : GSFParams
+        The bank's parameters.
+    x0 : ndarray
+        The component filter's prior mean, shape (n,), the angle at index 3 [rad].
+    P0 : ndarray
+        Its prior covariance, shape (n, n).
+    xh : ndarray
+        The published estimate, shape (4,) [A, A, rad/s, rad], written.
+    Ph : ndarray
+        Its covariance, shape (4, 4), written.
+    scratch : object
+        The component filter's own work arrays, shared by the components (they run one after the other).
+
+    Returns
+    -------
+    tuple
+        The bank ``(X, P, w, alive, scratch, work)``: means (M, n), covariances (M, n, n), weights (M,),
+        live flags (M,), ``scratch`` and ``work = (log-likelihoods (M,), an n-vector, the step counter (1,))``.
+    """
     M = p.M
     n = x0.shape[0]
     X = np.empty((M, n))
@@ -391,12 +515,39 @@ def bank_init(p: GSFParams, x0, P0, xh, Ph, scratch):
 
 @inline_kernel
 def bank_step(p: GSFParams, xh, Ph, ws, u, y, predict, update) -> float:
-    """One step of the bank: each live component runs its filter's ``predict(comp, x, P, scratch, u)`` and
+    """One step of the bank: each live component's filter, then the weights, pruning, merging and publishing.
+
+    Each live component runs its filter's ``predict(comp, x, P, scratch, u)`` and
     ``update(comp, x, P, scratch, y) -> NIS`` (both in place; ``C = [I 0]`` on the currents, so the
     innovation covariance is ``P-[:2, :2] + R``), then the weights, pruning, merging and the published
     moments (module docstring). ``predict`` and ``update`` are kernels; this one is inlined into its caller
     (passed to a compiled call instead, a kernel from another module is a runtime pointer, which numba
-    will not cache)."""
+    will not cache).
+
+    Parameters
+    ----------
+    p : GSFParams
+        The bank's parameters.
+    xh : ndarray
+        The published estimate, shape (4,) [A, A, rad/s, rad], overwritten.
+    Ph : ndarray
+        Its covariance, shape (4, 4), overwritten.
+    ws : tuple
+        The bank (:func:`bank_init`), updated in place.
+    u : ndarray
+        The applied voltage ``[u_alpha, u_beta]``, shape (2,) [V].
+    y : ndarray
+        The measured currents ``[i_alpha, i_beta]``, shape (2,) [A].
+    predict : kernel
+        The component filter's time update.
+    update : kernel
+        The component filter's measurement update, returning its NIS.
+
+    Returns
+    -------
+    float
+        The weighted mean of the components' NIS [-] (for diagnostics).
+    """
     X, P, w, alive, scratch, work = ws
     loglik, d, _ = work
     M = w.shape[0]
@@ -421,9 +572,23 @@ def bank_step(p: GSFParams, xh, Ph, ws, u, y, predict, update) -> float:
 
 @inline_kernel
 def bank_weigh(p: GSFParams, ws) -> bool:
-    """The Gaussian-sum update from the components' ``log w_k + log N(r_k; 0, S_k)`` (``ws``'s work row,
-    ``-inf`` for the dead): normalised weights, pruning below ``p.prune``, the step count; returns whether a
-    merge pass is due."""
+    """The Gaussian-sum update from the components' ``log w_k + log N(r_k; 0, S_k)``.
+
+    The log-likelihoods are read from ``ws``'s work row (``-inf`` for the dead) and exponentiated against
+    their maximum, so that no weight underflows merely because every likelihood is small.
+
+    Parameters
+    ----------
+    p : GSFParams
+        The bank's parameters (``prune``, ``merge_every``).
+    ws : tuple
+        The bank (:func:`bank_init`): its weights, live flags and step counter are updated in place.
+
+    Returns
+    -------
+    bool
+        Whether a merge pass is due at this step.
+    """
     _, _, w, alive, _, work = ws
     loglik, _, count = work
     M = w.shape[0]
@@ -448,7 +613,17 @@ def bank_weigh(p: GSFParams, ws) -> bool:
 
 @inline_kernel
 def bank_publish(ws, xh, Ph) -> None:
-    """Renormalise the weights (after pruning and merging) and publish the mixture's moments."""
+    """Renormalise the weights (after pruning and merging) and publish the mixture's moments.
+
+    Parameters
+    ----------
+    ws : tuple
+        The bank (:func:`bank_init`); its weights are renormalised in place.
+    xh : ndarray
+        The published estimate, shape (4,) [A, A, rad/s, rad], overwritten.
+    Ph : ndarray
+        Its covariance, shape (4, 4), overwritten (the mixture's, in the heaviest component's chart).
+    """
     X, P, w, alive, _, work = ws
     total = 0.0
     for k in range(w.shape[0]):
@@ -619,15 +794,41 @@ def _bank(name: str, description: str, init, step, make, options: tuple[str, ...
 
 
 def gaussian_sum_ekf(name: str = "gsf", **options: float) -> Estimator:
-    """A Gaussian-sum EKF plug-in; ``options`` are :func:`make_params`'s (``M``, ``split_sigma``, ``prune``,
-    ``merge_gate``, ``merge_every``). The registered ``gsf`` uses the defaults."""
+    """A Gaussian-sum EKF plug-in (Alspach and Sorenson 1972): a bank of 4-state EKFs over angle hypotheses.
+
+    Parameters
+    ----------
+    name : str
+        The plug-in's name.
+    **options : float
+        :func:`make_params`'s options (``M``, ``split_sigma``, ``prune``, ``merge_gate``, ``merge_every``),
+        checked now, not inside a study. The registered ``gsf`` uses the defaults.
+
+    Returns
+    -------
+    Estimator
+        The plug-in; it publishes ``mirror_mass`` as AUX.
+    """
     description = "Gaussian-sum EKF: up to {M} EKFs over angle hypotheses, likelihood-weighted, pruned, merged"
     return _bank(name, description, gsf_init, gsf_step, make_params, GSF_OPTIONS, gsf_aux, **options)
 
 
 def gaussian_sum_ekf_load(name: str = "gsf-load", **options: float) -> Estimator:
-    """The Gaussian sum over load-aware EKFs; ``options`` are :func:`make_load_params`'s (the bank's and
-    ``q_load``, ``P0_load``). The registered ``gsf-load`` uses the defaults."""
+    """The Gaussian sum over load-aware EKFs (:mod:`pmsm.estimators.ekf_load`, 5 states).
+
+    Parameters
+    ----------
+    name : str
+        The plug-in's name.
+    **options : float
+        :func:`make_load_params`'s options: the bank's and ``q_load``, ``P0_load`` [(N m)^2], checked now.
+        The registered ``gsf-load`` uses the defaults.
+
+    Returns
+    -------
+    Estimator
+        The plug-in; it publishes the mixture's load mean and variance and ``mirror_mass`` as AUX.
+    """
     description = "Gaussian sum of up to {M} load-aware EKFs (ekf-load) over angle hypotheses; publishes T_L_hat"
     options_ = GSF_OPTIONS + ekf_load.OPTIONS
     return _bank(name, description, gsf_load_init, gsf_load_step, make_load_params, options_, gsf_load_aux, **options)
