@@ -36,7 +36,6 @@ TODO_MODULES = {
     "pmsm.loop.blocks",
     "pmsm.cli.export",
     "pmsm.loop.engine",
-    "pmsm.estimators.imm",
     "pmsm.export",
     "pmsm.export.arm",
     "pmsm.export.generate",

@@ -60,12 +60,27 @@ N_MODES = 2
 
 
 class IMMParams(NamedTuple):
-    """The two modes' filters (the same 5-state EKF with its own load walk) and the Markov chain."""
+    """The two modes' filters (the same 5-state EKF with its own load walk) and the Markov chain.
 
-    models: tuple  # (EKFLoadParams slow, EKFLoadParams fast): a homogeneous tuple, indexed at run time
-    Pi: np.ndarray  # (2, 2) transition probabilities, Pi[i, j] = P(j at t+1 | i at t); rows sum to 1
-    mu0: np.ndarray  # (2,) prior mode probabilities
-    R: np.ndarray  # (2, 2) the measurement noise (as the models'), for the likelihoods
+    Blom and Bar-Shalom 1988: the mode is a Markov chain, each mode's filter is matched to it.
+
+    Attributes
+    ----------
+    models : tuple of EKFLoadParams
+        ``(slow, fast)``, the modes' :class:`pmsm.estimators.ekf_load.EKFLoadParams`: a homogeneous tuple,
+        indexed at run time.
+    Pi : ndarray
+        Transition probabilities, shape (2, 2) [-]: ``Pi[i, j] = P(mode j at t+1 | mode i at t)``; rows sum to 1.
+    mu0 : ndarray
+        Prior mode probabilities ``[slow, fast]``, shape (2,) [-].
+    R : ndarray
+        The sensor noise, shape (2, 2) [A^2], as the models': kept here for the mode likelihoods.
+    """
+
+    models: tuple
+    Pi: np.ndarray
+    mu0: np.ndarray
+    R: np.ndarray
 
 
 def _check(name: str, v: float, low: float, high: float, what: str) -> float:
@@ -95,9 +110,9 @@ def make_params(
         Variances of the load's random walk per sample in the slow and the fast mode [(N m)^2], ``q_slow <=
         q_fast``.
     p_up, p_down : float
-        Probabilities per sample of a switch slow -> fast and fast -> slow, in [0, 1).
+        Probabilities per sample of a switch slow -> fast and fast -> slow [-], in [0, 0.999].
     mu_fast : float
-        Prior probability of the fast mode, in [0, 1].
+        Prior probability of the fast mode [-], in [0, 1].
     P0_load : float
         Prior variance of the load [(N m)^2], > 0 (the slow mode's, and the fast mode's unless given).
     P0_load_fast : float or None
@@ -150,9 +165,25 @@ def _moments(X, P, w, x, Px, d) -> None:
 
 @kernel
 def imm_modes_prior(p: IMMParams, x, Px, X, P) -> None:
-    """Mode ``k`` starts at the 5-state prior ``N(x, Px)`` with the load variance ``Px[4, 4]`` replaced by its
-    own ``P0_load`` when the modes' differ (the load uncorrelated with the rest); ``Px[4, 4]`` becomes the
-    mixture's under ``mu0``. Equal priors leave ``Px`` as it is."""
+    """Each mode's prior: the 5-state prior ``N(x, Px)`` with the mode's own load variance.
+
+    Mode ``k`` starts at ``N(x, Px)`` with the load variance ``Px[4, 4]`` replaced by its own ``P0_load`` when
+    the modes' differ (the load uncorrelated with the rest); ``Px[4, 4]`` becomes the mixture's under ``mu0``,
+    so that the published prior is the modes' mixture. Equal priors leave ``Px`` as it is.
+
+    Parameters
+    ----------
+    p : IMMParams
+        The modes' filters (their ``P0_load``) and ``mu0``.
+    x : ndarray
+        The 5-state prior mean, shape (5,) [A, A, rad/s, rad, N m].
+    Px : ndarray
+        Its covariance, shape (5, 5); its load variance is overwritten with the mixture's.
+    X : ndarray
+        The modes' means, shape (2, 5), written.
+    P : ndarray
+        The modes' covariances, shape (2, 5, 5), written.
+    """
     for k in range(N_MODES):
         X[k] = x
         P[k] = Px
@@ -165,9 +196,33 @@ def imm_modes_prior(p: IMMParams, x, Px, X, P) -> None:
 
 @kernel
 def imm_init(p: IMMParams, x0, P0, y0, xh, Ph, st):
-    """Both modes start at the 5-state prior ``N([x0, 0], blkdiag(P0, P0_load))``, each with its own
-    ``P0_load``, with probabilities ``mu0``; returns ``(X (2, 5), P (2, 5, 5), mu (2,), x (5,), Px (5, 5),
-    work)``."""
+    """``x(0|0)``: both modes at the 5-state prior ``N([x0, 0], blkdiag(P0, P0_load))``, probabilities ``mu0``.
+
+    Each mode takes its own ``P0_load`` (:func:`imm_modes_prior`); the mixture's 4-state marginal is published.
+
+    Parameters
+    ----------
+    p : IMMParams
+        The modes' filters and the Markov chain.
+    x0 : ndarray
+        Prior mean of the 4 motor states, shape (4,) [A, A, rad/s, rad].
+    P0 : ndarray
+        Its covariance, shape (4, 4).
+    y0 : ndarray
+        The currents sampled at t = 0, shape (2,) [A]; unused (the prior is the state's belief at t = 0).
+    xh : ndarray
+        The published estimate, shape (4,) [A, A, rad/s, rad], written.
+    Ph : ndarray
+        Its covariance, shape (4, 4), written.
+    st : ndarray
+        The run's own random stream state (:data:`pmsm.numerics.rng.ESTIMATOR`); unused: nothing is drawn.
+
+    Returns
+    -------
+    tuple
+        The filter's work ``(X (2, 5), P (2, 5, 5), mu (2,), x (5,), Px (5, 5), work)``, ``work`` from
+        :func:`imm_work`.
+    """
     x, Px = load_prior(p.models[0], x0, P0)
     X = np.empty((N_MODES, 5))
     P = np.empty((N_MODES, 5, 5))
@@ -246,13 +301,41 @@ def imm_cycle(p: IMMParams, X, P, mu, x, Px, work, u, y) -> tuple[float, float]:
 
 @kernel
 def imm_work():
-    """Scratch of one IMM cycle: the EKF's, the mixed priors, a 5-vector and the mode-probability rows."""
+    """Scratch of one IMM cycle, allocated once so that a step allocates nothing.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(EKF scratch, mixed means (2, 5), mixed covariances (2, 5, 5), a 5-vector, rows (3, 2))``, the rows
+        holding the predicted mode probabilities ``c``, the mixing weights and the modes' log-likelihoods.
+    """
     return (ekf_scratch(5), np.empty((N_MODES, 5)), np.empty((N_MODES, 5, 5)), np.empty(5), np.empty((3, N_MODES)))
 
 
 @kernel
 def imm_step(p: IMMParams, xh, Ph, ws, u, y) -> float:
-    """One IMM cycle (:func:`imm_cycle`), the mixture published; returns the mixture's NIS."""
+    """One IMM cycle (:func:`imm_cycle`) with ``u_t`` and ``y_{t+1}``, the mixture's 4-state marginal published.
+
+    Parameters
+    ----------
+    p : IMMParams
+        The modes' filters and the Markov chain.
+    xh : ndarray
+        The published estimate, shape (4,) [A, A, rad/s, rad], overwritten.
+    Ph : ndarray
+        Its covariance, shape (4, 4), overwritten.
+    ws : tuple
+        The filter's work (:func:`imm_init`), updated in place.
+    u : ndarray
+        The applied voltage ``u_t = [u_alpha, u_beta]``, shape (2,) [V].
+    y : ndarray
+        The measured currents ``y_{t+1} = [i_alpha, i_beta]``, shape (2,) [A].
+
+    Returns
+    -------
+    float
+        The modes' NIS weighted by the predicted mode probabilities [-] (diagnostics).
+    """
     X, P, mu, x, Px, work = ws
     nis, _ = imm_cycle(p, X, P, mu, x, Px, work, u, y)
     publish4(x, Px, xh, Ph)
