@@ -42,7 +42,6 @@ TODO_MODULES = {
     "pmsm.export.host",
     "pmsm.gym",
     "pmsm.truth.inverter",
-    "pmsm.loop.metrics",
     "pmsm.plugins.contracts",
     "pmsm.truth.sensor",
     "pmsm.loop.simulation",
