@@ -31,15 +31,10 @@ from numpydoc.docscrape import ClassDoc, FunctionDoc
 import pmsm
 
 # Modules still to be documented; they are being rewritten in other branches (the loop's records, the truth
-# stages, the export package). Remove a module from this list once it passes; the list should shrink to zero.
+# stages, the gym). Remove a module from this list once it passes; the list should shrink to zero.
 TODO_MODULES = {
     "pmsm.loop.blocks",
-    "pmsm.cli.export",
     "pmsm.loop.engine",
-    "pmsm.export",
-    "pmsm.export.arm",
-    "pmsm.export.generate",
-    "pmsm.export.host",
     "pmsm.gym",
     "pmsm.truth.inverter",
     "pmsm.plugins.contracts",

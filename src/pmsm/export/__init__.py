@@ -50,7 +50,21 @@ DEFAULT_SCENARIO = {"ekf-load": "load-step", "gsf-load": "load-step", "ekf-imm":
 
 
 def default_scenario(estimator: str) -> str:
-    """The scenario :func:`export_library` bundles for ``estimator`` when none is given."""
+    """The scenario :func:`export_library` bundles for ``estimator`` when none is given.
+
+    The load-aware filters take ``load-step``, where their load state matters; the others the unknown start
+    angle ``seed-ptheta-10`` that the Gaussian sums are for (:data:`DEFAULT_SCENARIO`).
+
+    Parameters
+    ----------
+    estimator : str
+        The estimator's name.
+
+    Returns
+    -------
+    str
+        The scenario's name.
+    """
     return DEFAULT_SCENARIO.get(estimator, "seed-ptheta-10")
 
 

@@ -24,7 +24,14 @@ TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm", "make")
 
 
 def missing_tools() -> list[str]:
-    """The tools of :data:`TOOLS` not on the path."""
+    """The tools of :data:`TOOLS` not on the path.
+
+    Returns
+    -------
+    list of str
+        Their names, in :data:`TOOLS`' order; empty where ``make arm`` and ``make qemu`` can run
+        (:data:`APT_PACKAGES` provides them on Debian).
+    """
     return [t for t in TOOLS if shutil.which(t) is None]
 
 

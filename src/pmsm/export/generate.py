@@ -105,12 +105,42 @@ CONTROLLER_EXPORTS: dict[str, tuple[str, str]] = {
 
 
 def template(name: str) -> str:
-    """The text of the template ``name`` (package data ``pmsm/export/templates``)."""
+    """The text of the template ``name`` (package data ``pmsm/export/templates``).
+
+    Parameters
+    ----------
+    name : str
+        The template's file name, e.g. ``"ekf.c"`` or ``"Makefile"``.
+
+    Returns
+    -------
+    str
+        Its text (UTF-8).
+    """
     return resources.files("pmsm.export").joinpath("templates", name).read_text(encoding="utf-8")
 
 
 def c_number(x: float) -> str:
-    """``x`` as a C double literal that reads back as the same double (17 significant digits)."""
+    """``x`` as a C double literal that reads back as the same double.
+
+    Python's shortest round-trip form (at most 17 significant digits), with ``.0`` appended where it would
+    otherwise read as a C integer: the double build then sees the very numbers the kernels use.
+
+    Parameters
+    ----------
+    x : float
+        The constant, in whatever unit the C code takes it.
+
+    Returns
+    -------
+    str
+        The literal, e.g. ``"0.000125"`` or ``"1e-06"`` or ``"3.0"``.
+
+    Raises
+    ------
+    ValueError
+        Where ``x`` is not finite: C99 has no portable literal for it.
+    """
     x = float(x)
     if not math.isfinite(x):
         raise ValueError(f"cannot export the non-finite constant {x}")

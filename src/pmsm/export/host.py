@@ -36,7 +36,13 @@ CHECK_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Wer
 
 
 def compiler() -> str | None:
-    """The host C compiler (``$CC``, else gcc or cc on the path), or None."""
+    """The host C compiler (``$CC``, else gcc or cc on the path), or None.
+
+    Returns
+    -------
+    str or None
+        The compiler's command; None where none is found (the host checks are then skipped or refused).
+    """
     for cc in (os.environ.get("CC"), "gcc", "cc"):
         if cc and shutil.which(cc):
             return cc
@@ -45,7 +51,25 @@ def compiler() -> str | None:
 
 @dataclass
 class HostLibrary:
-    """A built shared library of one exported pair and its ctypes functions."""
+    """A built shared library of one exported pair and its ctypes functions.
+
+    Made by :func:`build_host_library`; creating one declares the bridge's (``templates/bridge.c``) argument
+    and result types (``bridge_observe``'s NIS is a double, not ctypes' default int), so that ctypes and numba
+    call the C functions correctly.
+
+    Attributes
+    ----------
+    path : Path
+        The shared library's file.
+    estimator : str
+        The exported estimator's name.
+    controller : str
+        The exported controller's name.
+    real : str
+        The build's scalar type, ``"float"`` or ``"double"``.
+    lib : ctypes.CDLL
+        The loaded library.
+    """
 
     path: Path
     estimator: str
@@ -71,7 +95,17 @@ class HostLibrary:
 
     def indefinite(self) -> tuple[int, int]:
         """Updates, and runs, whose belief covariance (its estimated block) was not positive definite since the
-        last call: where a float32 filter loses definiteness."""
+        last call: where a float32 filter loses definiteness.
+
+        The library's counters are reset by the call, so a first call before a study starts it from zero.
+
+        Returns
+        -------
+        steps : int
+            Updates with an indefinite covariance.
+        runs : int
+            Runs with at least one such update.
+        """
         steps, runs = ctypes.c_long(0), ctypes.c_long(0)
         self.lib.bridge_indefinite(ctypes.byref(steps), ctypes.byref(runs))
         return int(steps.value), int(runs.value)
@@ -157,6 +191,11 @@ def replay(lib: HostLibrary, x0: np.ndarray, P0: np.ndarray, inputs: np.ndarray)
 
 def plugins(lib: HostLibrary) -> tuple:
     """The library as an estimator and a controller plug-in (:mod:`pmsm.plugins.contracts`) for the engine.
+
+    Parameters
+    ----------
+    lib : HostLibrary
+        The built library. Its state is static: the plug-ins run one run at a time, in one thread.
 
     The estimator's ``init`` is the library's ``pmsm_init`` followed by the sample ``y_0``, its ``step`` the
     library's update with ``y_{t+1}`` (predicting with the command the library returned, which is the ``u_t``
