@@ -55,6 +55,7 @@ class EKFParams(NamedTuple):
     R : ndarray
         Sensor noise, shape (2, 2) [A^2].
     """
+
     co: Coeffs
     Q: np.ndarray  # (4, 4)
     R: np.ndarray  # (2, 2)

@@ -43,6 +43,7 @@ class Analysis:
     columns : tuple of (str, str)
         ``(key in each row, column title)`` for the tables.
     """
+
     name: str
     description: str
     params: type[BaseModel]

@@ -62,4 +62,3 @@ def compare_stores(a: Store, b: Store) -> dict[str, Any]:
 
 def _read_rows(store: Store, cell_id: str) -> dict[str, np.ndarray]:
     return store.read_cell(cell_id)[0]  # type: ignore[index]  # complete: never None
-

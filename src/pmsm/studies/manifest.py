@@ -186,4 +186,3 @@ def _short(text: str, n: int = 60) -> str:
 def _write_json(path: Path, obj: Any) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=1, allow_nan=True))
-

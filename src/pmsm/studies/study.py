@@ -266,6 +266,7 @@ class StudyRun:
     wall_s : float
         Wall-clock time of the call [s].
     """
+
     root: Path
     records: list[dict]
     paired: list[dict]
