@@ -12,10 +12,15 @@ import pytest
 import pmsm
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
-from pmsm.plugins import Controller, Estimator, Plant
-from pmsm.registry import PLANTS, Registry, close_names, unknown_name
+from pmsm.plugins import Controller, Estimator, Plant, Stage
+from pmsm.registry import PLANTS, STAGES, Registry, close_names, unknown_name
 
-REGISTRIES = {"estimator": (ESTIMATORS, Estimator), "controller": (CONTROLLERS, Controller), "plant": (PLANTS, Plant)}
+REGISTRIES = {
+    "estimator": (ESTIMATORS, Estimator),
+    "controller": (CONTROLLERS, Controller),
+    "plant": (PLANTS, Plant),
+    "stage": (STAGES, Stage),
+}
 
 
 @pytest.mark.parametrize("what", list(REGISTRIES))
@@ -37,7 +42,7 @@ def test_no_plugin_record_of_the_package_is_left_unregistered():
             continue
         m = importlib.import_module(mod.name)
         for attr, value in vars(m).items():
-            if isinstance(value, Estimator | Controller | Plant):
+            if isinstance(value, Estimator | Controller | Plant | Stage):
                 found.append((mod.name, attr, value))
     assert found
     missing = [f"{m}.{a}" for m, a, v in found if id(v) not in registered]

@@ -29,25 +29,22 @@ per-run path unless asked (:func:`use_blocks`).
 
 from __future__ import annotations
 
-import math
 from functools import cache
+from typing import NamedTuple
 
 import numpy as np
+from numba.typed import List
 
-from pmsm.engine import LOCK_ANGLE, LOCK_MIN_S, LOCK_START_S
-from pmsm.inverter import compensate, dead_time_error, limit
 from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import chol_solve_quad
 from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
-from pmsm.sensor import ideal_reading, reading
-from pmsm.transforms import wrap_angle
+from pmsm.step import LOCK_MIN_S, LOCK_START_S, finish, load_acc, loop_parts, stage_key, store_acc
 
-__all__ = ["compile_blocks", "has_block_form", "native_forms", "use_blocks"]
+__all__ = ["BlockParts", "block_parts", "compile_blocks", "has_block_form", "native_forms", "use_blocks"]
 
 
 def native_forms(spec) -> tuple[bool, bool, bool]:
     """Whether the plant, the estimator and the controller of the loop ``spec`` provide their block forms."""
-    p, e, c, _ = spec
+    p, e, c = spec[:3]
     return (
         p.block_step is not None,
         e.block_init is not None and e.block_step is not None,
@@ -84,11 +81,13 @@ def _lane_plant_work(n_noise: int):
     return work
 
 
+@cache
 def _lane_plant(step):
-    """The block form of a plant from its single step, lane by lane (module docstring)."""
+    """The block form of a plant from its single step, lane by lane (module docstring), each run with its own
+    load ``LOADS[b]``."""
 
     @kernel
-    def block_step(pp, X, U, T_L, Z, Xn, lane):
+    def block_step(pp, X, U, LOADS, Z, Xn, lane):
         x, u, z, xn = lane
         for b in range(X.shape[1]):
             for i in range(4):
@@ -97,7 +96,7 @@ def _lane_plant(step):
             u[1] = U[1, b]
             for i in range(z.shape[0]):
                 z[i] = Z[i, b]
-            step(pp, x, u, T_L, z, xn)
+            step(pp, x, u, LOADS[b], z, xn)
             for i in range(4):
                 Xn[i, b] = xn[i]
 
@@ -120,8 +119,22 @@ def _lane_out(xh, Ph, XH, PH, b: int) -> None:
             PH[i, j, b] = Ph[i, j]
 
 
+@cache
+def _native_lane_init(init):
+    """Restart run ``b`` of a block whose estimator has its block form (its work ``W`` is the block's scratch):
+    the single ``init`` writes the run's belief, whose arithmetic the block form's is (pmsm.plugins)."""
+
+    @kernel
+    def lane_init(ep, x0, P0, Y, XH, PH, W, b, st):
+        init(ep, x0, P0, Y[:, b], XH[:, b], PH[:, :, b], st)
+
+    return lane_init
+
+
+@cache
 def _lane_estimator(init, step):
-    """The block forms of an estimator from its single ``init`` and ``step``: one work tuple per run."""
+    """The block forms of an estimator from its single ``init`` and ``step``: one work tuple per run; and the
+    restart of run ``b`` (a new work tuple)."""
 
     @kernel
     def block_init(ep, x0, P0, Y0, XH, PH, streams):
@@ -133,7 +146,8 @@ def _lane_estimator(init, step):
         st[0] = streams[0]
         y[0] = Y0[0, 0]
         y[1] = Y0[1, 0]
-        ws = [init(ep, x0, P0, y, xh, Ph, st)]
+        ws = List()  # typed: a block's work can itself be kept in a typed list (pmsm.gym's blocks)
+        ws.append(init(ep, x0, P0, y, xh, Ph, st))
         _lane_out(xh, Ph, XH, PH, 0)
         for b in range(1, XH.shape[1]):
             st = np.empty(1, dtype=np.uint64)  # the run's own stream, kept by its work (particles draw from it)
@@ -156,9 +170,18 @@ def _lane_estimator(init, step):
             NIS[b] = step(ep, xh, Ph, ws[b], u, y)
             _lane_out(xh, Ph, XH, PH, b)
 
-    return block_init, block_step
+    @kernel
+    def lane_init(ep, x0, P0, Y, XH, PH, W, b, st):
+        ws, xh, Ph, y, _ = W
+        y[0] = Y[0, b]
+        y[1] = Y[1, b]
+        ws[b] = init(ep, x0, P0, y, xh, Ph, st)
+        _lane_out(xh, Ph, XH, PH, b)
+
+    return block_init, block_step, lane_init
 
 
+@cache
 def _lane_controller(init, step):
     """The block forms of a controller from its single ``init`` and ``step``: one row of state per run."""
 
@@ -185,32 +208,176 @@ def _lane_controller(init, step):
     return block_init, block_step
 
 
-def compile_blocks(spec):
-    """Compile the block kernel of one plug-in combination (plug-ins without a block form run lane by lane):
+class BlockParts(NamedTuple):
+    """The block analogue of :class:`pmsm.step.LoopParts`: a block of B runs, every signal ``[component, run]``
+    (``X`` (4, B), ``Y``, ``U``, ``UE``, ``UA`` (2, B), ``Z`` (n_noise, B), ``TS`` (n_state, B), ``XH`` (4, B),
+    ``PH`` (4, 4, B), ``ACC`` (len(ACC), B), ``ST`` (B,) the plant streams), made of the per-run pieces called run
+    by run and of the plug-ins' block forms (their own, or lane by lane from their single forms).
 
-    ``run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out)`` runs
-    ``runs`` in consecutive blocks of ``block`` runs and writes each run's metrics row into ``out``, as the
-    per-run ``run_batch`` does. Releases the GIL.
+    ``work(pp, B) -> pw``: the plant's block scratch. ``start(tp, ep, x0, P0, F0, seed, runs, z, X, Y, TS, XH, PH,
+    ST) -> ew``: every run from its start (``draw``, then the estimator's block ``init``). ``restart(tp, ep, x0, P0,
+    F0, seed, run, b, z, X, Y, TS, XH, PH, ST, ew)``: run ``b`` alone from the start of run ``run``.
+    ``command(ap, U, Y, UE, ACC, go)``: the drive's command of every run, counted in ``J_u`` where ``go``.
+    ``advance(pp, tp, ap, ep, ew, pw, ST, z, Z, X, Xn, Y, U, UE, UA, TS, XH, PH, NIS, LOADS, same)``: every run one
+    step on (``LOADS`` (B,) each run's load; ``same``: all equal, so the plant's block form may take it).
+    ``account(ACC, X, XH, PH, U, NIS, E, L, wv, ref, T, go, tail_start, lock_start, lock_min, bad) -> n_bad``:
+    where ``go``, the divergence check (``bad``) and else step ``T[b]``'s metrics.
     """
-    pl, es, ct, ideal = spec
-    native_p, native_e, native_c = native_forms(spec)
-    plant_step = pl.block_step if native_p else _lane_plant(pl.step)
-    n_noise = max(pl.n_noise, 6)
-    if not native_p:
-        plant_init = _lane_plant_work(n_noise)
+
+    work: object
+    start: object
+    restart: object
+    command: object
+    advance: object
+    account: object
+    n_noise: int
+    n_state: int
+
+
+def block_parts(plant, estimator, actuator: tuple, sensor: tuple) -> BlockParts:
+    """Compile (cached per process) the block pieces of a closed loop's step for one plant, estimator and truth.
+
+    Parameters
+    ----------
+    plant, estimator
+        The plug-ins (:mod:`pmsm.plugins`); either may lack its block form (then run lane by lane).
+    actuator, sensor
+        The truth's stages of each kind, in chain order.
+
+    Returns
+    -------
+    BlockParts
+        The compiled pieces.
+    """
+    key = (plant.step, plant.n_noise, plant.block_step, plant.block_init)
+    key += (estimator.init, estimator.step, estimator.nees_start, estimator.covariance)
+    key += (estimator.block_init, estimator.block_step)
+    key += stage_key(actuator, sensor)
+    if key not in _BLOCK_PARTS:
+        _BLOCK_PARTS[key] = _compile_block_parts(plant, estimator, actuator, sensor)
+    return _BLOCK_PARTS[key]
+
+
+_BLOCK_PARTS: dict[tuple, BlockParts] = {}
+
+
+def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
+    parts = loop_parts(pl, es, actuator, sensor)
+    draw, command, actuate, take = parts.draw, parts.command, parts.actuate, parts.take
+    diverging, count_input, accumulate = parts.diverging, parts.count_input, parts.accumulate
+    n_noise = parts.n_noise
+    native_p = pl.block_step is not None
+    lane_plant = _lane_plant(pl.step)
+    lane_work = _lane_plant_work(n_noise)
+    plant_block = pl.block_step
+    plant_init = _no_work if (not native_p or pl.block_init is None) else pl.block_init
+    native_e = es.block_init is not None and es.block_step is not None
+    if native_e:
+        est_init, est_step, est_lane_init = es.block_init, es.block_step, _native_lane_init(es.init)
     else:
-        plant_init = _no_work if pl.block_init is None else pl.block_init
-    est_init, est_step = (es.block_init, es.block_step) if native_e else _lane_estimator(es.init, es.step)
-    nees_start = es.nees_start
-    has_cov = es.covariance
+        est_init, est_step, est_lane_init = _lane_estimator(es.init, es.step)
+
+    @kernel
+    def work(pp, B):
+        return plant_init(pp, B), lane_work(pp, B)
+
+    @kernel
+    def start(tp, ep, x0, P0, F0, seed, runs, z, X, Y, TS, XH, PH, ST):
+        B = X.shape[1]
+        st = np.empty(1, dtype=np.uint64)
+        streams = np.empty(B, dtype=np.uint64)
+        for b in range(B):
+            st[0] = new_stream(seed, runs[b], PLANT)[0]
+            draw(tp, TS[:, b], x0, F0, st, z, X[:, b], Y[:, b])
+            ST[b] = st[0]
+            streams[b] = new_stream(seed, runs[b], ESTIMATOR)[0]
+        return est_init(ep, x0, P0, Y, XH, PH, streams)
+
+    @kernel
+    def restart(tp, ep, x0, P0, F0, seed, run, b, z, X, Y, TS, XH, PH, ST, ew):
+        st = new_stream(seed, run, PLANT)
+        draw(tp, TS[:, b], x0, F0, st, z, X[:, b], Y[:, b])
+        ST[b] = st[0]
+        est_lane_init(ep, x0, P0, Y, XH, PH, ew, b, new_stream(seed, run, ESTIMATOR))
+
+    @inline_kernel
+    def block_command(ap, U, Y, UE, ACC, go):
+        for b in range(U.shape[1]):
+            command(ap, U[:, b], Y[:, b], UE[:, b])
+            if go[b]:
+                store_acc(ACC, b, count_input(load_acc(ACC, b), U[:, b]))
+
+    @inline_kernel
+    def advance(pp, tp, ap, ep, ew, pw, ST, z, Z, X, Xn, Y, U, UE, UA, TS, XH, PH, NIS, LOADS, same):
+        B = X.shape[1]
+        st = np.empty(1, dtype=np.uint64)
+        for b in range(B):
+            st[0] = ST[b]
+            normals(st, z)
+            ST[b] = st[0]
+            for i in range(n_noise):
+                Z[i, b] = z[i]
+        for b in range(B):
+            actuate(tp, TS[:, b], U[:, b], X[:, b], UA[:, b])
+        if native_p:  # a compile-time constant: the other branch is pruned
+            if same:
+                plant_block(pp, X, UA, LOADS[0], Z, Xn, pw[0])
+            else:
+                lane_plant(pp, X, UA, LOADS, Z, Xn, pw[1])
+        else:
+            lane_plant(pp, X, UA, LOADS, Z, Xn, pw[1])
+        for b in range(B):
+            take(tp, TS[:, b], X[:, b], Xn[:, b], Z[:, b], Y[:, b])
+        est_step(ep, XH, PH, ew, UE, Y, NIS)
+
+    @inline_kernel
+    def account(ACC, X, XH, PH, U, NIS, E, L, wv, ref, T, go, tail_start, lock_start, lock_min, bad):
+        n_bad = 0
+        for b in range(X.shape[1]):
+            if not go[b]:
+                continue
+            x, xh, Ph = X[:, b], XH[:, b], PH[:, :, b]
+            if diverging(x, xh, Ph, U[:, b]):
+                bad[b] = True
+                n_bad += 1
+                continue
+            bad[b] = False
+            t = T[b]
+            acc = load_acc(ACC, b)
+            acc = accumulate(acc, x, xh, Ph, E[:, b], L, wv, NIS[b], ref[t], t, tail_start, lock_start, lock_min)
+            store_acc(ACC, b, acc)
+        return n_bad
+
+    return BlockParts(work, start, restart, block_command, advance, account, n_noise, parts.n_state)
+
+
+def compile_blocks(spec):
+    """Compile the block kernel of one plug-in combination (plug-ins without a block form run lane by lane).
+
+    Parameters
+    ----------
+    spec
+        The loop (:class:`pmsm.engine.LoopSpec`).
+
+    Returns
+    -------
+    run_blocks
+        ``run_blocks(*args, runs, cw_size, block, out)`` (``args``: :class:`pmsm.engine.LoopArgs`) runs ``runs`` in
+        consecutive blocks of ``block`` runs and writes each run's metrics row into ``out``, as the per-run
+        ``run_batch`` does. Releases the GIL.
+    """
+    pl, es, ct, actuator, sensor = spec
+    bp = block_parts(pl, es, actuator, sensor)
+    work, start, command, advance, account = bp.work, bp.start, bp.command, bp.advance, bp.account
+    n_noise, n_ts = bp.n_noise, max(bp.n_state, 1)
+    native_c = ct.block_init is not None and ct.block_step is not None
     ctrl_init, ctrl_step = (ct.block_init, ct.block_step) if native_c else _lane_controller(ct.init, ct.step)
 
     @kernel(nogil=True)
-    def run_block(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
+    def run_block(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
         B = runs.shape[0]
         co = ap.co
         z = np.empty(n_noise)
-        st = np.empty(1, dtype=np.uint64)
         ST = np.empty(B, dtype=np.uint64)  # each run's plant stream
         X = np.empty((4, B))
         Xn = np.empty((4, B))
@@ -219,7 +386,7 @@ def compile_blocks(spec):
         U = np.zeros((2, B))
         UE = np.zeros((2, B))  # the voltage the estimator is told reaches the motor (pmsm.inverter.compensate)
         UA = np.zeros((2, B))  # the voltage reaching the motor
-        UP = np.zeros((2, B))  # the previous command (computation delay)
+        TS = np.empty((n_ts, B))  # the truth stages' state
         XH = np.empty((4, B))
         PH = np.empty((4, 4, B))
         NIS = np.empty(B)
@@ -227,28 +394,14 @@ def compile_blocks(spec):
         L = np.empty((4, 4))
         wv = np.empty(4)
         CW = np.zeros((cw_size, B))
-        acc = np.zeros((8, B))  # J_w, J_u, se_w, se_th, s_nees, s_nis, tail, ref_tail
-        n_nees = np.zeros(B, dtype=np.int64)
-        lock_run = np.zeros(B, dtype=np.int64)
-        lock_steps = np.zeros(B, dtype=np.int64)
+        ACC = np.zeros((11, B))  # the runs' accumulators (pmsm.step.ACC)
+        LOADS = np.empty(B)
+        T = np.zeros(B, dtype=np.int64)
         alive = np.ones(B, dtype=np.bool_)
+        bad = np.zeros(B, dtype=np.bool_)
         steps = np.full(B, n_steps, dtype=np.int64)
-        est_streams = np.empty(B, dtype=np.uint64)
-        pw = plant_init(pp, B)
-        for b in range(B):
-            # truth x_0 ~ N(x0, P0) and the first sample y_0, from the run's own stream as in the per-run path
-            st[0] = new_stream(seed, runs[b], PLANT)[0]
-            normals(st, z[:6])
-            for i in range(4):
-                X[i, b] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
-            X[3, b] = wrap_angle(X[3, b])
-            if ideal:
-                Y[0, b], Y[1, b] = ideal_reading(sp, X[0, b], X[1, b], z[4], z[5])
-            else:
-                Y[0, b], Y[1, b] = reading(sp, X[0, b], X[1, b], z[4], z[5])
-            ST[b] = st[0]
-            est_streams[b] = new_stream(seed, runs[b], ESTIMATOR)[0]
-        ew = est_init(ep, x0, P0, Y, XH, PH, est_streams)
+        pw = work(pp, B)
+        ew = start(tp, ep, x0, P0, F0, seed, runs, z, X, Y, TS, XH, PH, ST)
         cw = ctrl_init(cp, CW)
         tail_start = n_steps - n_steps // 4
         lock_start = round(LOCK_START_S / co.dt)
@@ -257,107 +410,25 @@ def compile_blocks(spec):
         t = 0
         while t < n_steps and n_alive > 0:
             ctrl_step(cp, CW, cw, XH, PH, X, ref, t, U)
-            T_L = load[t]
-            for b in range(B):
-                U[0, b], U[1, b] = limit(co, U[0, b], U[1, b])
-                U[0, b], U[1, b], UE[0, b], UE[1, b] = compensate(ap, U[0, b], U[1, b], Y[0, b], Y[1, b])
-                acc[1, b] += U[0, b] * U[0, b] + U[1, b] * U[1, b] if alive[b] else 0.0
-            for b in range(B):
-                st[0] = ST[b]
-                normals(st, z)
-                ST[b] = st[0]
-                for i in range(n_noise):
-                    Z[i, b] = z[i]
-            for b in range(B):
-                if ap.delay > 0:
-                    UA[0, b] = UP[0, b]
-                    UA[1, b] = UP[1, b]
-                    UP[0, b] = U[0, b]
-                    UP[1, b] = U[1, b]
-                else:
-                    UA[0, b] = U[0, b]
-                    UA[1, b] = U[1, b]
-                if ap.U_dt > 0.0:
-                    e0, e1 = dead_time_error(ap.U_dt, X[0, b], X[1, b])
-                    UA[0, b] += e0
-                    UA[1, b] += e1
-            plant_step(pp, X, UA, T_L, Z, Xn, pw)
-            for b in range(B):
-                X[0, b] = Xn[0, b]
-                X[1, b] = Xn[1, b]
-                X[2, b] = Xn[2, b]
-                X[3, b] = wrap_angle(Xn[3, b])
-                if ideal:
-                    Y[0, b], Y[1, b] = ideal_reading(sp, X[0, b], X[1, b], Z[4, b], Z[5, b])
-                else:
-                    Y[0, b], Y[1, b] = reading(sp, X[0, b], X[1, b], Z[4, b], Z[5, b])
-            est_step(ep, XH, PH, ew, UE, Y, NIS)
+            command(ap, U, Y, UE, ACC, alive)
+            LOADS[:] = load[t]
+            advance(pp, tp, ap, ep, ew, pw, ST, z, Z, X, Xn, Y, U, UE, UA, TS, XH, PH, NIS, LOADS, True)
             t += 1
-            r = ref[t]
-            count = t >= tail_start
-            for b in range(B):
-                chk = X[0, b] + X[1, b] + X[2, b] + X[3, b] + XH[0, b] + XH[1, b] + XH[2, b] + XH[3, b]
-                for i in range(4):
-                    chk += PH[i, i, b] + PH[i, 3, b]
-                if alive[b] and not math.isfinite(chk + U[0, b] + U[1, b]):
-                    alive[b] = False
-                    steps[b] = t
-                    n_alive -= 1
-            for b in range(B):
-                on = alive[b]
-                dw = X[2, b] - r
-                acc[0, b] += dw * dw if on else 0.0
-                for i in range(4):
-                    E[i, b] = XH[i, b] - X[i, b]
-            for b in range(B):
-                E[3, b] = wrap_angle(E[3, b])
-            for b in range(B):
-                on = alive[b]
-                acc[2, b] += E[2, b] * E[2, b] if on else 0.0
-                acc[3, b] += E[3, b] * E[3, b] if on else 0.0
-                if has_cov:
-                    q = chol_solve_quad(PH[:4, :4, b], E[:, b], nees_start, L, wv)  # views of run b, no copy
-                    use = on and math.isfinite(q)
-                    acc[4, b] += q if use else 0.0
-                    n_nees[b] += 1 if use else 0
-                acc[5, b] += NIS[b] if on else 0.0
-                if count and on:
-                    acc[6, b] += X[2, b]
-                    acc[7, b] += r
-                if on:
-                    if t > lock_start and abs(E[3, b]) > LOCK_ANGLE:
-                        lock_run[b] += 1
-                    else:
-                        if lock_run[b] >= lock_min:
-                            lock_steps[b] += lock_run[b]
-                        lock_run[b] = 0
+            T[:] = t
+            if account(ACC, X, XH, PH, U, NIS, E, L, wv, ref, T, alive, tail_start, lock_start, lock_min, bad) > 0:
+                for b in range(B):
+                    if alive[b] and bad[b]:
+                        alive[b] = False
+                        steps[b] = t
+                        n_alive -= 1
         for b in range(B):
-            if lock_run[b] >= lock_min:
-                lock_steps[b] += lock_run[b]
-            diverged = not alive[b]
-            t_b = steps[b]
-            n_ok = t_b - 1 if diverged else t_b
-            n = max(n_ok, 1)
-            tail_n = max(n_ok - tail_start + 1, 1) if n_ok >= tail_start else 1
-            o = out[b]
-            o[0] = acc[0, b]
-            o[1] = acc[1, b]
-            o[2] = math.sqrt(acc[2, b] / n)
-            o[3] = math.sqrt(acc[3, b] / n)
-            o[4] = acc[4, b] / n_nees[b] if n_nees[b] > 0 else math.nan
-            o[5] = acc[5, b] / n
-            o[6] = acc[6, b] / tail_n
-            o[7] = 1.0 if (not diverged and o[6] * acc[7, b] < 0.0) else 0.0
-            o[8] = 1.0 if diverged else 0.0
-            o[9] = t_b
-            o[10] = 1.0 if lock_steps[b] > 0 else 0.0
-            o[11] = lock_steps[b] * co.dt
+            finish(load_acc(ACC, b), out[b], steps[b], not alive[b], tail_start, lock_min, co.dt)
 
     @kernel(nogil=True)
-    def run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out):
+    def run_blocks(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out):
         n = runs.shape[0]
         for lo in range(0, n, block):
             hi = min(lo + block, n)
-            run_block(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[lo:hi], cw_size, out[lo:hi])
+            run_block(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[lo:hi], cw_size, out[lo:hi])
 
     return run_blocks

@@ -18,9 +18,10 @@ streams keyed by ``(seed, i)`` (:mod:`pmsm.rng`), so results do not depend on ba
 threads. No trajectory is kept in a batch: each run accumulates its metrics (:data:`METRICS`) as it
 goes. A run whose truth, belief or covariance becomes non-finite stops there and is flagged ``diverged``.
 
-The single-run loop is made of the step's pieces (:func:`loop_parts`: the start of a run, the advance from
-``u_t`` to the update with ``y_{t+1}``, the metrics of a step and of the run), compiled per plant, estimator
-and sensor; a loop stepped from outside, one sample per call (:mod:`pmsm.gym`), is made of the same pieces.
+The single-run loop is made of the step's pieces (:mod:`pmsm.step`: the start of a run, the drive's command,
+the truth's stages, the advance from ``u_t`` to the update with ``y_{t+1}``, the metrics of a step and of the
+run), compiled per plant, estimator and truth; the block loop (:mod:`pmsm.blocks`) and the loops stepped from
+outside, one sample per call (:mod:`pmsm.gym`), are made of the same pieces.
 """
 
 from __future__ import annotations
@@ -34,13 +35,26 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from pmsm.inverter import compensate, dead_time_error, saturate
+from pmsm.inverter import ActuatorParams
 from pmsm.jit import inline_kernel, kernel
-from pmsm.linalg import chol_solve_quad
-from pmsm.plugins import AUX, Controller, Estimator, Plant
-from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
-from pmsm.sensor import measure, measure_ideal
-from pmsm.transforms import wrap_angle
+from pmsm.plugins import AUX, Controller, Estimator, Plant, Stage
+from pmsm.rng import ESTIMATOR, PLANT, new_stream
+from pmsm.sensor import NOISE
+from pmsm.step import (
+    ACC,
+    ACC_ZERO,
+    LOCK_ANGLE,
+    LOCK_MIN_S,
+    LOCK_START_S,
+    METRICS,
+    LoopParts,
+    TruthParams,
+    count_input,
+    diverging,
+    finish,
+    loop_parts,
+    stage_key,
+)
 
 __all__ = [
     "ACC",
@@ -52,6 +66,7 @@ __all__ = [
     "METRICS",
     "TRAJECTORY",
     "Kernels",
+    "LoopArgs",
     "LoopParts",
     "LoopSpec",
     "diverging",
@@ -60,27 +75,6 @@ __all__ = [
     "offline_kernel",
     "run_parallel",
 ]
-
-#: Columns of the per-run metrics array filled by the batch kernel (new columns are appended, so stored
-#: per-run rows keep their meaning).
-METRICS = (
-    "speed_loss",  # J_omega = sum_{t=1..N} (omega_t - omega_bar_t)^2
-    "input_energy",  # J_u = sum_{t=0..N-1} |u_t|^2
-    "rmse_omega",  # over t = 1..N, estimate x(t|t) against the truth
-    "rmse_theta",  # wrapped
-    "nees_mean",  # mean over t = 1..N of e' P^-1 e over the estimated states (NaN without a covariance)
-    "nis_mean",
-    "omega_tail_mean",  # mean true omega over the last quarter of the horizon
-    "wrong_direction",  # 1.0 if omega_tail_mean has the opposite sign to the mean request there
-    "diverged",  # 1.0 if a non-finite value appeared
-    "steps",  # steps completed
-    "lost_lock",  # 1.0 if |wrapped theta error| > pi/2 for >= 50 ms after the first 0.25 s
-    "lost_lock_s",  # time [s] spent in such episodes (after 0.25 s)
-)
-
-LOCK_ANGLE = 0.5 * math.pi  # docs/metrics.md: lost lock is an angle error above pi/2 ...
-LOCK_MIN_S = 0.05  # ... held for 50 ms or more ...
-LOCK_START_S = 0.25  # ... after the first 0.25 s
 
 #: Columns of a recorded trajectory (row t: truth x_t, belief x(t|t), input u_t, NIS of the update at t,
 #: measured currents y_t, the request omega_bar_t and the plant's load T_L,t, and the estimator's AUX).
@@ -94,20 +88,40 @@ TRAJECTORY = (
 
 
 class LoopSpec(NamedTuple):
-    """What a closed loop is made of."""
+    """What a closed loop is made of: the plug-ins and the truth's stages (:class:`pmsm.plugins.Stage`) of each
+    kind, in chain order (the default: model (4)'s sensor and an ideal actuator)."""
 
     plant: Plant
     estimator: Estimator
     controller: Controller
-    ideal_sensor: bool = True  # compile model (4)'s sensor, without the gain, offset and quantization
+    actuator: tuple[Stage, ...] = ()
+    sensor: tuple[Stage, ...] = (NOISE,)
+
+
+class LoopArgs(NamedTuple):
+    """The arguments every compiled loop takes first, in this order (:meth:`pmsm.simulation.Loop.args`)."""
+
+    pp: tuple  # plant (truth)
+    tp: TruthParams  # the truth's stages
+    ap: ActuatorParams  # the drive's voltage limit and dead-time compensation
+    ep: tuple  # estimator (nominal)
+    cp: tuple  # controller (nominal)
+    x0: np.ndarray  # (4,) prior mean
+    P0: np.ndarray  # (4, 4) prior covariance
+    F0: np.ndarray  # (4, 4) F0 F0' = P0
+    ref: np.ndarray  # (N + 1,) the request omega_bar_t [rad/s]
+    load: np.ndarray  # (N,) the load T_L,t [N m]
+    n_steps: int
+    seed: int
 
 
 class Kernels(NamedTuple):
-    run_one: object  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out_metrics, traj, record)
-    run_batch: object  # (pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out_metrics)
+    """A loop's compiled kernels; each takes the :class:`LoopArgs` first (``*args``), then what is shown."""
+
+    run_one: object  # (*args, run, cw, out_metrics, traj, record)
+    run_batch: object  # (*args, runs, cw_size, out_metrics)
     # the block kernel (pmsm.blocks), compiled when first used:
-    blocks: object = None  # () -> run_blocks(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size,
-    #                                        block, out)
+    blocks: object = None  # () -> run_blocks(*args, runs, cw_size, block, out)
     prefer_blocks: bool = False  # whether run_parallel runs in blocks by default (pmsm.blocks.use_blocks)
 
 
@@ -117,9 +131,10 @@ def kernels(spec: LoopSpec) -> Kernels:
     The cache is keyed on the plug-ins' compiled functions only, so variants that differ in their
     parameters (options, names) share one compilation.
     """
-    p, e, c, ideal = spec
-    key = (p.step, p.n_noise, e.init, e.step, e.aux, e.nees_start, e.covariance, c.init, c.step, ideal)
+    p, e, c, actuator, sensor = spec
+    key = (p.step, p.n_noise, e.init, e.step, e.aux, e.nees_start, e.covariance, c.init, c.step)
     key += (p.block_step, p.block_init, e.block_init, e.block_step, c.block_init, c.block_step)
+    key += stage_key(actuator, sensor)
     if key not in _KERNELS:
         _KERNELS[key] = _compile(spec)
     return _KERNELS[key]
@@ -128,168 +143,17 @@ def kernels(spec: LoopSpec) -> Kernels:
 _KERNELS: dict[tuple, Kernels] = {}
 
 
-#: A run's metric accumulators (:class:`LoopParts`), summed over steps ``t = 1..N`` (``J_u`` over ``t = 0..N-1``),
-#: all float64 (the counts are exact): a loop stepped from outside (:mod:`pmsm.gym`) keeps them between calls.
-ACC = ("J_w", "J_u", "se_w", "se_th", "s_nees", "n_nees", "s_nis", "tail", "ref_tail", "lock_run", "lock_steps")
-
-
-class LoopParts(NamedTuple):
-    """The compiled pieces of one closed loop's step, shared by :func:`kernels`' ``run_one`` and by loops
-    stepped from outside (:mod:`pmsm.gym`), so both do the same arithmetic in the same order.
-
-    ``start(sp, ep, x0, P0, F0, st, est_st, z, x, y, xh, Ph) -> ws``: the true ``x_0 ~ N(x0, F0 F0')`` (theta
-    wrapped) and ``y_0`` from the plant stream ``st``, then the estimator's ``x(0|0)`` and work ``ws``.
-    ``advance(pp, sp, ap, ep, ws, st, z, x, x_next, y, u, ue, ua, u_prev, xh, Ph, T_L) -> NIS``: the command
-    ``u_t`` (limited and compensated, :func:`pmsm.inverter.compensate`) delivered by the inverter (delay, dead
-    time), the plant to ``x_{t+1}``, the sensor's ``y_{t+1}``, the estimator's update with ``ue``, the voltage
-    the drive believes reached the motor. The metrics accumulate in a tuple of :data:`ACC` (kept in registers;
-    :data:`ACC_ZERO` at the start): ``count_input(acc, u) -> acc`` counts ``u_t`` in ``J_u``, ``accumulate(acc, x,
-    xh, Ph, err, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min) -> acc`` step ``t``'s metrics, and
-    ``finish(acc, out, t, diverged, tail_start, lock_min, dt)`` writes the :data:`METRICS` row.
-    """
-
-    start: object
-    advance: object
-    count_input: object
-    accumulate: object
-    finish: object
-    n_noise: int  # normals drawn per step (at least 6)
-
-
-def loop_parts(plant: Plant, estimator: Estimator, ideal_sensor: bool) -> LoopParts:
-    """Compile (cached per process) the pieces of a closed loop's step for one plant, estimator and sensor."""
-    key = (plant.step, plant.n_noise, estimator.init, estimator.step, estimator.nees_start, estimator.covariance)
-    key += (ideal_sensor,)
-    if key not in _PARTS:
-        _PARTS[key] = _compile_parts(plant, estimator, ideal_sensor)
-    return _PARTS[key]
-
-
-_PARTS: dict[tuple, LoopParts] = {}
-
-
-def _compile_parts(plant: Plant, estimator: Estimator, ideal_sensor: bool) -> LoopParts:
-    plant_step = plant.step
-    est_init = estimator.init
-    est_step = estimator.step
-    nees_start = estimator.nees_start
-    has_cov = estimator.covariance
-    sense = measure_ideal if ideal_sensor else measure
-
-    @inline_kernel
-    def start(sp, ep, x0, P0, F0, st, est_st, z, x, y, xh, Ph):
-        normals(st, z[:6])
-        for i in range(4):
-            x[i] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
-        x[3] = wrap_angle(x[3])
-        sense(sp, x, z[4:6], y)
-        return est_init(ep, x0, P0, y, xh, Ph, est_st)
-
-    @inline_kernel
-    def advance(pp, sp, ap, ep, ws, st, z, x, x_next, y, u, ue, ua, u_prev, xh, Ph, T_L):
-        normals(st, z)
-        if ap.delay > 0:
-            ua[0] = u_prev[0]
-            ua[1] = u_prev[1]
-            u_prev[0] = u[0]
-            u_prev[1] = u[1]
-        else:
-            ua[0] = u[0]
-            ua[1] = u[1]
-        if ap.U_dt > 0.0:
-            e0, e1 = dead_time_error(ap.U_dt, x[0], x[1])
-            ua[0] += e0
-            ua[1] += e1
-        plant_step(pp, x, ua, T_L, z, x_next)
-        for i in range(3):
-            x[i] = x_next[i]
-        x[3] = wrap_angle(x_next[3])
-        sense(sp, x, z[4:6], y)
-        return est_step(ep, xh, Ph, ws, ue, y)
-
-    @inline_kernel
-    def accumulate(acc, x, xh, Ph, err, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min):
-        J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
-        dw = x[2] - omega_bar
-        J_w += dw * dw
-        for i in range(4):
-            err[i] = xh[i] - x[i]
-        err[3] = wrap_angle(err[3])
-        se_w += err[2] * err[2]
-        se_th += err[3] * err[3]
-        if has_cov:
-            q = chol_solve_quad(Ph, err, nees_start, L, wv)
-            if math.isfinite(q):
-                s_nees += q
-                n_nees += 1.0
-        s_nis += nis
-        if t >= tail_start:
-            tail += x[2]
-            ref_tail += omega_bar
-        if t > lock_start and abs(err[3]) > LOCK_ANGLE:
-            lock_run += 1.0
-        else:
-            if lock_run >= lock_min:
-                lock_steps += lock_run
-            lock_run = 0.0
-        return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
-
-    return LoopParts(start, advance, count_input, accumulate, _finish, max(plant.n_noise, 6))
-
-
-@inline_kernel
-def diverging(x, xh, Ph, u) -> bool:
-    """Whether the truth ``x``, the belief ``xh, Ph`` or the input ``u`` holds a non-finite value (a run stops)."""
-    chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
-    for i in range(4):
-        chk += Ph[i, i] + Ph[i, 3]
-    return not math.isfinite(chk + u[0] + u[1])
-
-
-#: The accumulators (:data:`ACC`) of a run that has not started.
-ACC_ZERO = (0.0,) * len(ACC)
-
-
-@inline_kernel
-def count_input(acc, u):
-    """``acc`` with the input ``u_t`` counted in ``J_u``."""
-    J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
-    J_u += u[0] * u[0] + u[1] * u[1]
-    return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
-
-
-@inline_kernel
-def _finish(acc, out, t, diverged, tail_start, lock_min, dt) -> None:
-    lock_run, lock_steps = acc[9], acc[10]
-    if lock_run >= lock_min:
-        lock_steps += lock_run
-    n_ok = t - 1 if diverged else t  # the sums hold steps 1..n_ok
-    n = max(n_ok, 1)
-    tail_n = max(n_ok - tail_start + 1, 1) if n_ok >= tail_start else 1
-    out[0] = acc[0]
-    out[1] = acc[1]
-    out[2] = math.sqrt(acc[2] / n)
-    out[3] = math.sqrt(acc[3] / n)
-    out[4] = acc[4] / acc[5] if acc[5] > 0 else math.nan
-    out[5] = acc[6] / n
-    out[6] = acc[7] / tail_n
-    out[7] = 1.0 if (not diverged and out[6] * acc[8] < 0.0) else 0.0
-    out[8] = 1.0 if diverged else 0.0
-    out[9] = t
-    out[10] = 1.0 if lock_steps > 0 else 0.0
-    out[11] = lock_steps * dt
-
-
 def _compile(spec: LoopSpec) -> Kernels:
-    parts = loop_parts(spec.plant, spec.estimator, spec.ideal_sensor)
-    start, advance, count_input, accumulate, finish, n_z = parts
+    parts = loop_parts(spec.plant, spec.estimator, spec.actuator, spec.sensor)
+    start, command, advance, accumulate = parts.start, parts.command, parts.advance, parts.accumulate
+    n_z, n_ts = parts.n_noise, max(parts.n_state, 1)
     est_aux = spec.estimator.aux
     ctrl_init = spec.controller.init
     ctrl_step = spec.controller.step
     n_aux = len(AUX)
 
     @kernel
-    def run_one(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out, traj, record):
+    def run_one(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out, traj, record):
         st = new_stream(seed, run, PLANT)
         z = np.empty(n_z)
         x = np.empty(4)
@@ -298,7 +162,7 @@ def _compile(spec: LoopSpec) -> Kernels:
         u = np.zeros(2)
         ue = np.zeros(2)  # the voltage the estimator is told reaches the motor (pmsm.inverter.compensate)
         ua = np.zeros(2)  # the voltage reaching the motor
-        u_prev = np.zeros(2)  # the previous command (computation delay)
+        ts = np.empty(n_ts)  # the truth stages' state (a delay's memory)
         xh = np.empty(4)
         Ph = np.empty((4, 4))
         err = np.empty(4)
@@ -307,7 +171,7 @@ def _compile(spec: LoopSpec) -> Kernels:
         aux = np.full(n_aux, np.nan)
         acc = ACC_ZERO
         co = ap.co
-        ew = start(sp, ep, x0, P0, F0, st, new_stream(seed, run, ESTIMATOR), z, x, y, xh, Ph)
+        ew = start(tp, ep, x0, P0, F0, st, new_stream(seed, run, ESTIMATOR), z, x, y, ts, xh, Ph)
         ctrl_init(cp, cw)
         tail_start = n_steps - n_steps // 4
         lock_start = round(LOCK_START_S / co.dt)
@@ -317,13 +181,12 @@ def _compile(spec: LoopSpec) -> Kernels:
         t = 0
         while t < n_steps:
             ctrl_step(cp, cw, xh, Ph, x, ref, t, u)
-            saturate(co, u)
-            u[0], u[1], ue[0], ue[1] = compensate(ap, u[0], u[1], y[0], y[1])
+            command(ap, u, y, ue)
             if record:
                 est_aux(ep, ew, aux)
                 _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y, ref[t], load[t], aux)
             acc = count_input(acc, u)
-            nis = advance(pp, sp, ap, ep, ew, st, z, x, x_next, y, u, ue, ua, u_prev, xh, Ph, load[t])
+            nis = advance(pp, tp, ap, ep, ew, st, z, x, x_next, y, u, ue, ua, ts, xh, Ph, load[t])
             t += 1
             if diverging(x, xh, Ph, u):
                 diverged = True
@@ -336,11 +199,11 @@ def _compile(spec: LoopSpec) -> Kernels:
         finish(acc, out, t, diverged, tail_start, lock_min, co.dt)
 
     @kernel(nogil=True)
-    def run_batch(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
+    def run_batch(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
         no_traj = np.empty((0, len(TRAJECTORY)))
         for k in range(runs.shape[0]):
             cw = np.zeros(cw_size)
-            run_one(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[k], cw, out[k], no_traj, False)
+            run_one(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[k], cw, out[k], no_traj, False)
 
     from pmsm.blocks import compile_blocks, use_blocks  # pmsm.blocks imports this module's constants
 

@@ -3,8 +3,9 @@
 The limit (the circle ``|u| <= u_max`` or the box ``|u_alpha|, |u_beta| <= u_max``) is part of the nominal
 drive: the engine applies it to every controller output, so the estimator sees the voltage that was
 commanded within the limit; controllers may also call it to plan with it. What a real inverter adds on the
-way to the motor (:class:`ActuatorParams`: a one-sample delay, the dead-time error) belongs to the scenario's
-truth; the estimators do not know it. What the drive knows of it, a nominal dead-time voltage, it uses as real
+way to the motor (a one-sample delay, the dead-time error) belongs to the scenario's truth: each is a
+:class:`pmsm.plugins.Stage` of kind ``"actuator"`` (:data:`DELAY`, :data:`DEAD_TIME`), in a loop only where the
+truth has it; the estimators do not know it. What the drive knows of it, a nominal dead-time voltage, it uses as real
 drives do (:func:`compensate`): to correct the command and the voltage its estimator is given.
 """
 
@@ -17,8 +18,21 @@ import numpy as np
 
 from pmsm.jit import inline_kernel
 from pmsm.params import Coeffs
+from pmsm.plugins import Stage
 
-__all__ = ["ActuatorParams", "compensate", "dead_time_error", "dead_time_estimate", "limit", "limit_dq", "saturate"]
+__all__ = [
+    "DEAD_TIME",
+    "DELAY",
+    "ActuatorParams",
+    "DeadTimeParams",
+    "DelayParams",
+    "compensate",
+    "dead_time_error",
+    "dead_time_estimate",
+    "limit",
+    "limit_dq",
+    "saturate",
+]
 
 
 @inline_kernel
@@ -49,8 +63,9 @@ def saturate(co: Coeffs, u: np.ndarray) -> None:
 
 
 class ActuatorParams(NamedTuple):
-    """What happens to the controller's voltage on its way to the motor: the drive's dead-time compensation
-    (:func:`compensate`) and the scenario's truth (delay, dead time)."""
+    """The drive's side of the actuator: the voltage limit and the dead-time compensation (:func:`compensate`),
+    with the scenario's truth values (``U_dt``, ``delay``) that its stages (:data:`DELAY`, :data:`DEAD_TIME`) get
+    as their own parameters."""
 
     co: Coeffs  # the nominal drive: the voltage limit and dt
     U_dt: float  # the truth's dead-time voltage error per phase [V]
@@ -110,3 +125,46 @@ def compensate(ap: ActuatorParams, u_alpha: float, u_beta: float, y_alpha: float
     if ap.precompensate:
         u_alpha, u_beta = limit(ap.co, u_alpha - e0, u_beta - e1)
     return u_alpha, u_beta, u_alpha + e0, u_beta + e1
+
+
+# --- the truth's stages on the way to the motor (pmsm.plugins.Stage, kind "actuator") ---------------------------
+
+
+class DelayParams(NamedTuple):
+    samples: int  # 1: the voltage computed at t reaches the motor from t + 1 to t + 2
+
+
+class DeadTimeParams(NamedTuple):
+    U_dt: float  # the truth's dead-time voltage error per phase [V]
+
+
+@inline_kernel
+def delay(p: DelayParams, s, u_alpha: float, u_beta: float, i_alpha: float, i_beta: float):
+    """The computation delay: the motor gets the previous sample's voltage (``s``: it, zero at the start)."""
+    v_alpha, v_beta = s[0], s[1]
+    s[0] = u_alpha
+    s[1] = u_beta
+    return v_alpha, v_beta
+
+
+@inline_kernel
+def dead_time(p: DeadTimeParams, s, u_alpha: float, u_beta: float, i_alpha: float, i_beta: float):
+    """The dead-time error of the true currents added to the voltage (:func:`dead_time_error`)."""
+    e0, e1 = dead_time_error(p.U_dt, i_alpha, i_beta)
+    return u_alpha + e0, u_beta + e1
+
+
+def _delay_params(scenario, config) -> DelayParams | None:
+    n = int(scenario.truth.delay_samples)
+    return DelayParams(n) if n > 0 else None
+
+
+def _dead_time_params(scenario, config) -> DeadTimeParams | None:
+    U = float(scenario.truth.inverter.dead_time_voltage)
+    return DeadTimeParams(U) if U > 0.0 else None
+
+
+DELAY = Stage("computation-delay", "one-sample computation delay of the voltage (truth.delay_samples)", "actuator",
+              delay, _delay_params, state_size=2)  # fmt: skip
+DEAD_TIME = Stage("dead-time", "the inverter's dead-time voltage error -U_dt sign(i) per phase (truth.inverter)",
+                  "actuator", dead_time, _dead_time_params)  # fmt: skip

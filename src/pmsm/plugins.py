@@ -39,6 +39,18 @@ registered plug-in that has one, bit for bit); a loop whose plug-ins all have on
     Estimator.block_step(ep, XH, PH, W, U, Y, NIS)  # NIS (B,) written
     Controller.block_init(cp, CW) -> W          # CW (work_size, B): the runs' controller states (zeroed)
     Controller.block_step(cp, CW, W, XH, PH, X, ref, t, U)
+
+Truth stages (:class:`Stage`, registered in :data:`pmsm.registry.STAGES`, composed in registry order by
+:mod:`pmsm.step`). A stage is one non-ideality of the truth on scalars of one run, with ``s`` its per-run state
+(``float64``, ``state_size`` values, zeroed at the run's start; a view, so a stage writes into it)::
+
+    actuator: Stage.step(p, s, u_alpha, u_beta, i_alpha, i_beta) -> (u_alpha, u_beta)
+        # the voltage on its way from the drive (limited, compensated) to the motor; i: the true currents at t
+    sensor:   Stage.step(p, s, y_alpha, y_beta, z0, z1) -> (y_alpha, y_beta)
+        # the reading, from the true currents on; z0, z1: the sample's two sensor normals
+
+A stage's block form is its single form lane by lane (:func:`pmsm.step.block_chain`), so it is bit for bit the
+per-run path by construction (tests/test_stages.py checks every registered stage).
 """
 
 from __future__ import annotations
@@ -50,7 +62,7 @@ from typing import Any
 
 from pmsm.jit import kernel
 
-__all__ = ["AUX", "Controller", "Estimator", "Plant", "no_aux"]
+__all__ = ["AUX", "STAGE_KINDS", "Controller", "Estimator", "Plant", "Stage", "no_aux"]
 
 #: What an estimator may publish beside its belief (recorded in trajectories; NaN where it has none):
 #: the load torque estimate and its variance (load-aware filters), and the posterior mass near the
@@ -103,3 +115,19 @@ class Controller:
     options: tuple[str, ...] = ()
     block_init: Any = None  # the block forms of init and step (None: per-run path only)
     block_step: Any = None
+
+
+#: Where a truth stage acts: on the voltage from the drive to the motor, or on the currents' reading.
+STAGE_KINDS = ("actuator", "sensor")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One non-ideality of the truth (module docstring: the contract of ``step``)."""
+
+    name: str
+    description: str
+    kind: str  # one of STAGE_KINDS
+    step: Any
+    make_params: Callable[..., tuple | None]  # (scenario, config) -> params; None: the truth has no such stage
+    state_size: int = 0  # per-run state values (a delay's memory), zeroed at the start of a run

@@ -7,7 +7,9 @@ fraction of a second; looking a plug-in up imports its module (and numba) once. 
 
 - :data:`pmsm.estimators.ESTIMATORS` and :data:`pmsm.controllers.CONTROLLERS`, declared in those packages'
   ``__init__``;
-- :data:`PLANTS`, declared here (``pmsm.plants`` re-exports it).
+- :data:`PLANTS`, declared here (``pmsm.plants`` re-exports it);
+- :data:`STAGES`, the truth's non-idealities between the drive and the motor and at the sensor
+  (:class:`pmsm.plugins.Stage`), declared here: a loop composes those its scenario's truth has, in this order.
 
 A test loads every entry and checks that the record's name and description are the ones registered here,
 and that no plug-in record of the package is left unregistered.
@@ -20,7 +22,7 @@ import importlib
 from collections.abc import Callable, Iterator, Mapping
 from typing import Generic, TypeVar
 
-__all__ = ["PLANTS", "Registry", "close_names", "unknown_name"]
+__all__ = ["PLANTS", "STAGES", "Registry", "close_names", "unknown_name"]
 
 T = TypeVar("T")
 
@@ -79,6 +81,17 @@ class Registry(Mapping[str, T], Generic[T]):
             raise ValueError(unknown_name(self.what, name, tuple(self._entries)))
         return self[name]
 
+    def register(self, name: str, description: str, target: str | Callable[[], T]) -> None:
+        """Add an entry after the others (a plug-in defined outside the package: a study's, a test's)."""
+        if name in self._entries:
+            raise ValueError(f"{self.what} {name!r} is registered already")
+        self._entries[name] = (description, target)
+
+    def unregister(self, name: str) -> None:
+        """Remove the entry ``name`` (what :meth:`register` added)."""
+        del self._entries[name]
+        self._loaded.pop(name, None)
+
     def __repr__(self) -> str:
         return f"Registry({self.what!r}, {list(self._entries)})"
 
@@ -96,5 +109,23 @@ PLANTS: Registry = Registry(
             "N(0, Q) process noise",
             "pmsm.plants:CONTINUOUS",
         ),
+    },
+)
+
+
+STAGES: Registry = Registry(
+    "truth stage",
+    {
+        "computation-delay": (
+            "one-sample computation delay of the voltage (truth.delay_samples)",
+            "pmsm.inverter:DELAY",
+        ),
+        "dead-time": (
+            "the inverter's dead-time voltage error -U_dt sign(i) per phase (truth.inverter)",
+            "pmsm.inverter:DEAD_TIME",
+        ),
+        "sensor-gain-offset": ("current sensor gain and offset per axis (truth.sensor)", "pmsm.sensor:GAIN_OFFSET"),
+        "sensor-noise": ("model (4)'s current-sensor noise N(0, R)", "pmsm.sensor:NOISE"),
+        "sensor-quantization": ("the ADC's rounding to truth.sensor.quantization [A]", "pmsm.sensor:QUANTIZATION"),
     },
 )

@@ -1,10 +1,11 @@
-"""The current sensor: ``y = gain * i + offset + v``, ``v ~ N(0, R)``, rounded to the ADC step.
+"""The current sensor's truth stages: ``y = gain * i + offset + v``, ``v ~ N(0, R)``, rounded to the ADC step.
 
 The noise model (4) (docs/model.md, 'The noise model (4)') has ``y = [i_alpha, i_beta] + v``; a real drive's sensors
-add an offset and a
-gain error per axis and quantize (the ADC). The scenario's truth sets them (:mod:`pmsm.scenarios`); the
-estimators keep model (4). The ideal sensor takes the seed's arithmetic exactly (no multiply by 1, no
-added 0), so the seed's scenarios give the same numbers bit for bit.
+add an offset and a gain error per axis and quantize (the ADC). The scenario's truth sets them
+(:mod:`pmsm.scenarios`); the estimators keep model (4). Each is a :class:`pmsm.plugins.Stage` of kind
+``"sensor"``, present in a loop only where the truth has it, so the ideal sensor takes the seed's arithmetic
+exactly (no multiply by 1, no added 0, no branch: a branch alone cost 10% of a closed-loop step) and the seed's
+scenarios give the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -15,58 +16,63 @@ from typing import NamedTuple
 import numpy as np
 
 from pmsm.jit import inline_kernel
-from pmsm.params import DriveConfig, psd_factor
+from pmsm.params import psd_factor
+from pmsm.plugins import Stage
 
-__all__ = ["SensorParams", "ideal_reading", "measure", "measure_ideal", "reading", "sensor_params"]
-
-
-class SensorParams(NamedTuple):
-    F_R: np.ndarray  # (2, 2), F_R F_R' = R
-    ideal: bool
-    gain: np.ndarray  # (2,)
-    offset: np.ndarray  # (2,)
-    step: float  # ADC quantization step [A]; 0: none
+__all__ = ["GAIN_OFFSET", "NOISE", "QUANTIZATION", "GainOffsetParams", "NoiseParams", "QuantizationParams"]
 
 
-def sensor_params(
-    config: DriveConfig,
-    gain: tuple[float, float] = (1.0, 1.0),
-    offset: tuple[float, float] = (0.0, 0.0),
-    step: float = 0.0,
-) -> SensorParams:
-    g = np.array(gain, dtype=float)
-    o = np.array(offset, dtype=float)
-    ideal = bool(np.all(g == 1.0) and np.all(o == 0.0) and step == 0.0)
-    return SensorParams(psd_factor(config.noise.R_array), ideal, g, o, float(step))
+class NoiseParams(NamedTuple):
+    F_R: np.ndarray  # (2, 2), F_R F_R' = R [A^2]
+
+
+class GainOffsetParams(NamedTuple):
+    gain: np.ndarray  # (2,) per axis
+    offset: np.ndarray  # (2,) [A]
+
+
+class QuantizationParams(NamedTuple):
+    step: float  # ADC step [A], > 0
 
 
 @inline_kernel
-def ideal_reading(sp: SensorParams, i_alpha: float, i_beta: float, z0: float, z1: float) -> tuple[float, float]:
-    """Model (4)'s sensor on scalars: the reading of the currents with two standard normals ``z0, z1``."""
-    F = sp.F_R
-    return i_alpha + F[0, 0] * z0 + F[0, 1] * z1, i_beta + F[1, 0] * z0 + F[1, 1] * z1
+def gain_offset(p: GainOffsetParams, s, y_alpha: float, y_beta: float, z0: float, z1: float):
+    """The sensor's gain and offset per axis: ``gain * y + offset``."""
+    return p.gain[0] * y_alpha + p.offset[0], p.gain[1] * y_beta + p.offset[1]
 
 
 @inline_kernel
-def reading(sp: SensorParams, i_alpha: float, i_beta: float, z0: float, z1: float) -> tuple[float, float]:
-    """The sensor with its gain, offset and quantization, on scalars."""
-    F = sp.F_R
-    y0 = sp.gain[0] * i_alpha + sp.offset[0] + F[0, 0] * z0 + F[0, 1] * z1
-    y1 = sp.gain[1] * i_beta + sp.offset[1] + F[1, 0] * z0 + F[1, 1] * z1
-    if sp.step > 0.0:
-        y0 = sp.step * math.floor(y0 / sp.step + 0.5)
-        y1 = sp.step * math.floor(y1 / sp.step + 0.5)
-    return y0, y1
+def noise(p: NoiseParams, s, y_alpha: float, y_beta: float, z0: float, z1: float):
+    """Model (4)'s noise ``v = F_R z``, from the sample's two sensor normals ``z0, z1``."""
+    F = p.F_R
+    return y_alpha + F[0, 0] * z0 + F[0, 1] * z1, y_beta + F[1, 0] * z0 + F[1, 1] * z1
 
 
 @inline_kernel
-def measure_ideal(sp: SensorParams, x, z2, y) -> None:
-    """Model (4)'s sensor: ``y`` from the true currents ``x[:2]`` and two standard normals ``z2``."""
-    y[0], y[1] = ideal_reading(sp, x[0], x[1], z2[0], z2[1])
+def quantize(p: QuantizationParams, s, y_alpha: float, y_beta: float, z0: float, z1: float):
+    """The ADC: each axis rounded to a multiple of the step."""
+    q = p.step
+    return q * math.floor(y_alpha / q + 0.5), q * math.floor(y_beta / q + 0.5)
 
 
-@inline_kernel
-def measure(sp: SensorParams, x, z2, y) -> None:
-    """The sensor with its gain, offset and quantization (the engine compiles :func:`measure_ideal` for an
-    ideal sensor: the branch alone cost 10% of a closed-loop step)."""
-    y[0], y[1] = reading(sp, x[0], x[1], z2[0], z2[1])
+def _gain_offset_params(scenario, config) -> GainOffsetParams | None:
+    s = scenario.truth.sensor
+    if list(s.gain) == [1.0, 1.0] and list(s.offset) == [0.0, 0.0]:
+        return None
+    return GainOffsetParams(np.array(s.gain, dtype=float), np.array(s.offset, dtype=float))
+
+
+def _noise_params(scenario, config) -> NoiseParams:
+    return NoiseParams(psd_factor(config.noise.R_array))
+
+
+def _quantization_params(scenario, config) -> QuantizationParams | None:
+    step = float(scenario.truth.sensor.quantization)
+    return QuantizationParams(step) if step > 0.0 else None
+
+
+GAIN_OFFSET = Stage("sensor-gain-offset", "current sensor gain and offset per axis (truth.sensor)", "sensor",
+                    gain_offset, _gain_offset_params)  # fmt: skip
+NOISE = Stage("sensor-noise", "model (4)'s current-sensor noise N(0, R)", "sensor", noise, _noise_params)
+QUANTIZATION = Stage("sensor-quantization", "the ADC's rounding to truth.sensor.quantization [A]", "sensor",
+                     quantize, _quantization_params)  # fmt: skip

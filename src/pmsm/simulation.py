@@ -20,15 +20,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pmsm.controllers import CONTROLLERS
-from pmsm.engine import METRICS, TRAJECTORY, LoopSpec, kernels, offline_kernel, run_parallel
+from pmsm.engine import METRICS, TRAJECTORY, LoopArgs, LoopSpec, kernels, offline_kernel, run_parallel
 from pmsm.estimators import ESTIMATORS
 from pmsm.inverter import ActuatorParams
 from pmsm.metrics import summarize
 from pmsm.params import DriveConfig, coeffs, psd_factor
-from pmsm.plugins import AUX, Controller, Estimator, Plant
-from pmsm.registry import PLANTS, Registry
+from pmsm.plugins import AUX, STAGE_KINDS, Controller, Estimator, Plant
+from pmsm.registry import PLANTS, STAGES, Registry
 from pmsm.scenarios import Scenario, get_scenario
-from pmsm.sensor import sensor_params
+from pmsm.step import TruthParams
 
 __all__ = [
     "MAX_STEPS",
@@ -80,8 +80,8 @@ class Loop:
     spec: LoopSpec
     scenario: Scenario
     pp: tuple  # plant (truth)
-    sp: tuple  # sensor (truth)
-    ap: tuple  # inverter (truth)
+    tp: TruthParams  # the truth's stages (actuator and sensor), one entry per stage of spec's chains
+    ap: ActuatorParams  # the drive's voltage limit and dead-time compensation
     ep: tuple  # estimator (nominal)
     cp: tuple  # controller (nominal)
     F0: np.ndarray
@@ -100,10 +100,11 @@ class Loop:
             load = load + self.T_L
         return ref, np.ascontiguousarray(load)
 
-    def args(self, n_steps: int, seed: int) -> tuple:
+    def args(self, n_steps: int, seed: int) -> LoopArgs:
+        """The compiled loops' leading arguments for ``n_steps`` samples of the study with ``seed``."""
         ref, load = self.profiles(n_steps)
         sc = self.scenario
-        return (self.pp, self.sp, self.ap, self.ep, self.cp, sc.x0, sc.P0, self.F0, ref, load, n_steps, seed)
+        return LoopArgs(self.pp, self.tp, self.ap, self.ep, self.cp, sc.x0, sc.P0, self.F0, ref, load, n_steps, seed)
 
 
 def prepare_loop(
@@ -130,12 +131,19 @@ def prepare_loop(
     except ValueError as e:
         raise ValueError(f"scenario {sc.name!r}: {e}") from None
     plant_opts = {"n_sub": truth.n_sub} if "n_sub" in pl.options else {}
-    sensor = truth.sensor
+    stages = {kind: [] for kind in STAGE_KINDS}
+    params = {kind: [] for kind in STAGE_KINDS}
+    for name in STAGES:  # the truth's stages, in the registry's order
+        stage = STAGES[name]
+        p = stage.make_params(sc, config)
+        if p is not None:
+            stages[stage.kind].append(stage)
+            params[stage.kind].append(p)
     return Loop(
-        spec=LoopSpec(pl, est, ctrl, sensor.ideal),
+        spec=LoopSpec(pl, est, ctrl, tuple(stages["actuator"]), tuple(stages["sensor"])),
         scenario=sc,
         pp=pl.make_params(plant_config, **plant_opts),
-        sp=sensor_params(config, tuple(sensor.gain), tuple(sensor.offset), sensor.quantization),
+        tp=TruthParams(tuple(params["actuator"]), tuple(params["sensor"])),
         ap=ActuatorParams(
             coeffs(config),
             float(truth.inverter.dead_time_voltage),

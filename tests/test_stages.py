@@ -1,0 +1,103 @@
+"""The truth's stages (pmsm.plugins.Stage): every registered stage's block form against its single form, and a
+test-only stage, registered here, run by the engine in both paths without any change to the engine or loops."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+
+from pmsm.jit import kernel
+from pmsm.params import DriveConfig
+from pmsm.plugins import STAGE_KINDS, Stage
+from pmsm.registry import STAGES
+from pmsm.scenarios import get_scenario
+from pmsm.simulation import prepare_loop, run_study, simulate
+from pmsm.step import METRICS, block_chain, chain
+
+
+@kernel
+def _single(f, p, s, A, B_, out):
+    """The single form run after run (each run with its own state column ``s[:, b]``)."""
+    for b in range(A.shape[1]):
+        out[0, b], out[1, b] = f(p, s[:, b], A[0, b], A[1, b], B_[0, b], B_[1, b])
+
+
+def _every_non_ideality():
+    """The inverter scenario with the computation delay and the ADC's quantization too: a truth with every stage."""
+    sc = get_scenario("inverter")
+    truth = sc.truth.model_copy(
+        update={"delay_samples": 1, "sensor": sc.truth.sensor.model_copy(update={"quantization": 0.01})}
+    )
+    return sc.model_copy(update={"truth": truth})
+
+
+def _params(stage: Stage):
+    p = stage.make_params(_every_non_ideality(), DriveConfig())
+    assert p is not None, f"the test's truth lacks the stage {stage.name!r}"
+    return p
+
+
+@pytest.mark.parametrize("name", list(STAGES))
+def test_every_stage_s_block_form_is_its_single_form(name):
+    stage = STAGES[name]
+    assert stage.kind in STAGE_KINDS and stage.name == name
+    rng = np.random.default_rng(0)
+    B, n_s = 17, max(stage.state_size, 1)
+    A = rng.normal(0, 3, size=(2, B))
+    B_ = rng.normal(0, 3, size=(2, B))
+    B_[:, :3] = 0.0  # currents at zero (the dead time's sign)
+    S = rng.normal(size=(n_s, B))
+    params = (_params(stage),)
+    got, S_got = A.copy(), S.copy()
+    block_chain((stage,))(params, S_got, got, B_)
+    want, S_want = np.empty_like(A), S.copy()
+    _single(chain((stage,)), params, S_want, A, B_, want)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(S_got, S_want)
+
+
+# --- a test-only non-ideality: a voltage gain error of the inverter, one module's worth plus one registry line --
+
+
+class GainErrorParams(NamedTuple):
+    gain: float
+
+
+@kernel
+def gain_error(p, s, u_alpha, u_beta, i_alpha, i_beta):
+    return p.gain * u_alpha, p.gain * u_beta
+
+
+GAIN_ERROR = Stage("test-gain-error", "the inverter's voltage 3% low (test only)", "actuator", gain_error,
+                   lambda scenario, config: GainErrorParams(0.97))  # fmt: skip
+
+
+@pytest.fixture
+def gain_error_stage():
+    STAGES.register(GAIN_ERROR.name, GAIN_ERROR.description, lambda: GAIN_ERROR)
+    try:
+        yield GAIN_ERROR
+    finally:
+        STAGES.unregister(GAIN_ERROR.name)
+
+
+def test_a_new_stage_runs_in_both_paths_without_editing_the_engine(gain_error_stage):
+    """With every registered stage too (delay, dead time, gain and offset, noise, quantization)."""
+    sc = _every_non_ideality()
+    kw = {"estimator": "ekf", "controller": "pi", "runs": 9, "horizon_s": 0.1, "seed": 3, "threads": 1}
+    loop = prepare_loop(sc, "ekf", "pi", None, None, None)
+    assert [s.name for s in loop.spec.actuator] == ["computation-delay", "dead-time", "test-gain-error"]
+    assert [s.name for s in loop.spec.sensor] == ["sensor-gain-offset", "sensor-noise", "sensor-quantization"]
+    per_run = run_study(sc, block_size=1, **kw).per_run
+    blocks = run_study(sc, block_size=4, **kw).per_run
+    for m in METRICS:
+        np.testing.assert_array_equal(blocks[m], per_run[m], err_msg=m)
+    tr = simulate(sc, seed=3, run=2, horizon_s=0.1)
+    np.testing.assert_array_equal(tr.metrics["speed_loss"], per_run["speed_loss"][2])
+    STAGES.unregister(GAIN_ERROR.name)  # the same study without it differs
+    try:
+        assert not np.array_equal(run_study(sc, block_size=1, **kw).per_run["speed_loss"], per_run["speed_loss"])
+    finally:
+        STAGES.register(GAIN_ERROR.name, GAIN_ERROR.description, lambda: GAIN_ERROR)
