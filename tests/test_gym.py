@@ -3,6 +3,7 @@ gymnasium's reference vector environment and checker."""
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 import warnings
@@ -219,6 +220,46 @@ def test_gymnasiums_check_env_passes_without_a_warning(observe, preview):
     assert env.observation_names == observation_names(observe, preview)
     assert env.observation_space.shape == (len(env.observation_names),)
     assert env.observation_space.dtype == np.float32 and env.action_space.dtype == np.float32
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
+def test_vector_env_passes_the_checks_gymnasium_makes_of_an_env(mode):
+    """gymnasium (1.4) has no checker for vector environments; these are check_env's checks, batched: the spaces
+    are the single ones batched, reset and step return the documented types, shapes and dtypes inside the
+    spaces, the same seed gives the same data, returned arrays are not reused, and the declared auto-reset mode is
+    the one honoured (40 envs: a block of 32 and a padded one)."""
+    from gymnasium.vector.utils import batch_space
+
+    n = 40
+    venv = PMSMVectorEnv(n, "seed-ptheta-1", "ekf", horizon_s=SHORT, autoreset_mode=mode)
+    assert venv.metadata["autoreset_mode"] == mode and venv.num_envs == n
+    assert venv.observation_space == batch_space(venv.single_observation_space, n)
+    assert venv.action_space == batch_space(venv.single_action_space, n)
+    runs = []
+    for _ in range(2):
+        obs, info = venv.reset(seed=5)
+        assert obs.dtype == np.float32 and obs.shape == (n, 9) and obs in venv.observation_space
+        assert isinstance(info, dict) and info["state"].shape == (n, 4) and info["_state"].all()
+        rec = [obs]
+        venv.action_space.seed(2)
+        ends = (15, 32) if mode == AutoresetMode.NEXT_STEP else (15, 31)  # next-step: one step to restart
+        for k in range(ends[1] + 1):
+            if mode == AutoresetMode.DISABLED and k == 16:
+                venv.reset(options={"reset_mask": np.ones(n, dtype=bool)})
+            obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
+            assert obs.dtype == np.float32 and obs.shape == (n, 9) and obs in venv.observation_space
+            assert rew.shape == (n,) and np.isfinite(rew).all() and rew.dtype == np.float64
+            assert term.dtype == np.bool_ and trunc.dtype == np.bool_ and term.shape == trunc.shape == (n,)
+            assert not term.any() and trunc.all() == (k in ends) and (trunc.any() == trunc.all())
+            if k == 16 and mode == AutoresetMode.NEXT_STEP:  # the step after the end: every run restarts
+                assert (rew == 0.0).all() and not trunc.any()
+            if k == 15 and mode == AutoresetMode.SAME_STEP:  # restarted at once, the ended runs' data aside
+                assert info["_final_obs"].all() and info["final_obs"].shape == (n, 9)
+            rec.append(obs)
+        assert all(a is not b for a, b in itertools.pairwise(rec))  # fresh arrays, never the env's own
+        runs.append(np.array(rec))
+    np.testing.assert_array_equal(runs[0], runs[1])  # reset(seed) is deterministic
+    venv.close()
 
 
 def test_registered_ids_make_both_environments():

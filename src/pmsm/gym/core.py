@@ -1,0 +1,201 @@
+"""The arrays and compiled kernels behind both environments (:mod:`pmsm.gym`): ``n`` runs of one closed loop,
+kept in blocks (:mod:`pmsm.gym.kernels`), and the checks of the environments' arguments."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from pmsm.blocks import block_parts
+from pmsm.engine import BLOCK
+from pmsm.gym.kernels import ENDED, NI, RUN, RUNNING, SEED, STATUS, STRIDE, EnvState, compile_env, scratch
+from pmsm.observation import OBSERVE, observation_bounds, observation_names
+from pmsm.params import DriveConfig
+from pmsm.scenarios import Scenario
+from pmsm.simulation import loop_steps, prepare_loop
+from pmsm.step import ACC, METRICS
+
+__all__ = ["Core", "check_int", "entry_point", "study_seed"]
+
+_MAX_PREVIEW = 10_000
+
+
+def entry_point(dispatcher, args: tuple):
+    """``dispatcher``'s compiled code for ``args``' types, called without numba's type dispatch (which costs more
+    than a step of the loop: about 10 us for the loop's parameters); the dispatcher itself where numba keeps no
+    entry point. Only for arguments of exactly these types (the environments' own arrays)."""
+    from numba import typeof
+
+    try:
+        return dispatcher.overloads[tuple(typeof(a) for a in args)].entry_point
+    except (AttributeError, KeyError):  # pragma: no cover - another numba version
+        return dispatcher
+
+
+def check_choice(value: object, name: str, choices: tuple) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
+def check_int(value: object, name: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def check_number(value: object, name: str, positive: bool) -> float:
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+    if not (ok and math.isfinite(value) and (value > 0 if positive else value >= 0)):
+        raise ValueError(f"{name} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
+    return float(value)
+
+
+class Core:
+    """The arrays and compiled kernels behind both environments: ``n`` runs of one closed loop."""
+
+    def __init__(
+        self,
+        n: int,
+        scenario: str | Scenario,
+        estimator: str,
+        plant: str | None,
+        config: DriveConfig | None,
+        estimator_options: dict | None,
+        horizon_s: float | None,
+        q: float,
+        observe: str,
+        preview: int,
+        action_scale: float | None,
+        mode: int,
+        threads: int,
+    ) -> None:
+        check_choice(observe, "observe", OBSERVE)
+        preview = check_int(preview, "preview", 0, _MAX_PREVIEW)
+        q = check_number(q, "q", positive=False)
+        # the controller slot of the loop is unused: the agent is the controller
+        loop = prepare_loop(scenario, estimator, "pi", plant, config, None, estimator_options)
+        self.loop = loop
+        self.n_steps = loop_steps(loop, horizon_s)
+        co = loop.ap.co
+        self.scale = co.u_max if action_scale is None else check_number(action_scale, "action_scale", True)
+        self.observe, self.preview, self.mode = observe, preview, mode
+        self.threads = check_int(threads, "threads", 1, 256)
+        self.q = q
+        self.names = observation_names(observe, preview)
+        self.low, self.high = observation_bounds(observe, preview)
+        ref, load = loop.profiles(self.n_steps)
+        sc = loop.scenario
+        self.P = (
+            loop.pp, loop.tp, loop.ap, loop.ep, sc.x0, sc.P0, loop.F0, ref, load, self.n_steps,
+            observe == "belief", preview, q, self.scale, self.low, self.high,
+        )  # fmt: skip
+        spec = loop.spec
+        bp = block_parts(spec.plant, spec.estimator, spec.actuator, spec.sensor)
+        B = min(BLOCK, n)
+        nb = -(-n // B)  # the last block padded with runs nobody observes
+        self.B = B
+        self.S = EnvState(
+            np.zeros((nb, 4, B)), np.zeros((nb, 2, B)), np.zeros((nb, 4, B)), np.zeros((nb, 4, 4, B)),
+            np.zeros((nb, max(bp.n_state, 1), B)), np.zeros((nb, len(ACC), B)), np.zeros((nb, 2, B)),
+            np.zeros((nb, B), dtype=np.uint64), np.zeros((nb * B, NI), dtype=np.int64),
+        )  # fmt: skip
+        self.X, self.I = self.S[0], self.S[8]
+        self.I[:, STRIDE] = 1
+        dim = len(self.names)
+        self.OBS = np.zeros((n, dim), dtype=np.float32)
+        self.R = np.zeros(n)
+        self.FL = np.zeros((n, 4), dtype=np.bool_)
+        self.FIN = np.zeros((n, dim), dtype=np.float32)
+        self.MET = np.zeros((n, len(METRICS) + 4))
+        self.A = np.zeros((n, 2))
+        self._reset_all, self._reset_some, self._step = compile_env(bp)
+        self._scr = [scratch(bp, loop.pp, B, dim) for _ in range(self.threads)]
+        self.W = None  # each block's estimator work (a typed list), made by the first start
+        self._fast_step = None
+        self._action_shape = (2,) if n == 1 else (n, 2)
+        self._A_in = self.A[0] if n == 1 else self.A  # where a step's action is copied to (a view of A)
+        self._pool: ThreadPoolExecutor | None = None
+
+    def states(self) -> np.ndarray:
+        """The runs' true states (n, 4), a copy."""
+        return self.X.transpose(0, 2, 1).reshape(-1, 4)[: self.OBS.shape[0]].copy()
+
+    def start(self, seeds: np.ndarray, runs: np.ndarray, strides: np.ndarray, mask: np.ndarray | None) -> None:
+        """(Re)start the runs where ``mask`` (all: None) at ``runs`` of ``seeds``; their observations in ``OBS``."""
+        n = self.OBS.shape[0]
+        sel = np.ones(n, dtype=np.bool_) if mask is None else mask
+        I = self.I[:n]
+        I[sel, SEED] = seeds[sel]
+        I[sel, RUN] = runs[sel]
+        I[sel, STRIDE] = strides[sel]
+        m = np.zeros(self.I.shape[0], dtype=np.bool_)  # the padding's runs start with the first reset
+        m[:n] = sel
+        if self.W is None:
+            self.W = self._reset_all(self.P, self.S, self._scr[0])
+            m[n:] = True
+        self._reset_some(self.P, self.S, self.W, m, self._scr[0], self.OBS)
+
+    def step(self, action: Any) -> None:
+        n = self.OBS.shape[0]
+        if type(action) is not np.ndarray or action.shape != self._action_shape:
+            action = np.asarray(action, dtype=np.float64)
+            if action.shape != self._action_shape:
+                want = "(2,)" if n == 1 else f"({n}, 2)"
+                raise ValueError(f"action must have shape {want} (u_d, u_q per run), got {action.shape}")
+        self._A_in[...] = action
+        nb = self.X.shape[0]
+        if self.threads == 1 or nb < 2 * self.threads:
+            if self._fast_step is None:
+                self._args = (self.P, self.S, self.W, self.A, self.mode, 0, nb, self._scr[0],
+                              self.OBS, self.R, self.FL, self.FIN, self.MET)  # fmt: skip
+                code = self._step(*self._args)
+                self._fast_step = entry_point(self._step, self._args)
+            else:
+                code = self._fast_step(*self._args)
+            if code != -1:
+                self._check(code)
+            return
+        status = self.I[:n, STATUS]
+        bad = ~np.isfinite(self.A).all(axis=1) & (status == RUNNING)
+        if bad.any():
+            self._check(int(np.argmax(bad)))
+        if (status == ENDED).any():
+            self._check(n + int(np.argmax(status == ENDED)))
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.threads)
+        bounds = np.linspace(0, nb, self.threads + 1).astype(int)  # blocks per thread
+        before, after = (self.P, self.S, self.W, self.A, self.mode), (self.OBS, self.R, self.FL)
+        futures = [
+            self._pool.submit(self._step, *before, int(lo), int(hi), self._scr[k], *after, self.FIN, self.MET)
+            for k, (lo, hi) in enumerate(itertools.pairwise(bounds))
+        ]
+        for f in futures:
+            f.result()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def _check(self, code: int) -> None:
+        n = self.OBS.shape[0]
+        if code == -1:
+            return
+        if code < n:
+            what = "action" if n == 1 else f"action[{code}]"
+            raise ValueError(f"{what} must be finite, got {self.A[code].tolist()}; pass voltages in [-1, 1]")
+        which = "the episode" if n == 1 else f"sub-environment {code - n}'s episode"
+        raise ValueError(f"{which} has ended (autoreset is disabled); call reset() before stepping it")
+
+    def metrics(self, i: int) -> dict[str, float]:
+        m = {name: float(self.MET[i, j]) for j, name in enumerate(METRICS)}
+        m["loss"] = m["speed_loss"] + self.q * m["input_energy"]
+        return m
+
+
+def study_seed(env_rng: np.random.Generator) -> int:
+    return int(env_rng.integers(0, 2**63 - 1))
