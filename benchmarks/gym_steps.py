@@ -9,9 +9,12 @@ them, in the same process, the engine's own closed loop with PI (``run_study``, 
 blocks of 32 runs): what the environment's loop costs against the study's on the same machine at the same time.
 
     python benchmarks/gym_steps.py [--estimator ekf] [--envs 1024] [--threads 1] [--seconds 3] [--store]
+                                   [--json FILE] [--before FILE]
 
 ``--store`` records the figures in docs/results/gym_steps.json and rewrites the ``gym-speed`` block of docs/gym.md
-from it (tests/test_gym.py checks that the block is the stored figures).
+from it (tests/test_gym.py checks that the block is the stored figures). ``--json`` writes the figures to a file;
+``--before`` takes such a file, measured just before on the same machine with an older version, and stores and
+shows its environment figures beside these (its ``label`` says which version).
 """
 
 from __future__ import annotations
@@ -43,7 +46,20 @@ def render(f: dict) -> str:
         f"| the engine's own loop (`run_study`, PI, 64 runs, 1 thread), per-run path "
         f"| {f['engine_per_run_steps_per_s'] / 1e6:.2f} M | |",
         f"| the same in blocks of 32 runs (PI + EKF's default) | {f['engine_blocks_steps_per_s'] / 1e6:.2f} M | |",
+        *_before(f),
     ])  # fmt: skip
+
+
+def _before(f: dict) -> list[str]:
+    b = f.get("before")
+    if not b:
+        return []
+    return [
+        f"| before ({b['label']}, same machine, same session): `PMSMEnv.step` "
+        f"| {b['single_steps_per_s'] / 1e3:.1f} k | |",
+        f"| before: `PMSMVectorEnv.step`, {b['vector_envs']} runs, {b['vector_threads']} thread(s) "
+        f"| {b['vector_steps_per_s'] / 1e6:.2f} M | |",
+    ]
 
 
 def per_second(step, actions, seconds: float, per_call: int) -> float:
@@ -71,6 +87,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--store", action="store_true", help="record in docs/results/gym_steps.json and docs/gym.md")
+    ap.add_argument("--json", help="write the figures to this file")
+    ap.add_argument("--before", help="an older version's figures (--json) to store and show beside these")
+    ap.add_argument("--label", default="", help="what this version is (kept with --json)")
     args = ap.parse_args(argv)
 
     import gymnasium
@@ -127,7 +146,13 @@ def main(argv: list[str] | None = None) -> dict:
                       block_size=block).steps_per_s
             for _ in range(3)
         )  # fmt: skip
+    if args.label:
+        figures["label"] = args.label
+    if args.before:
+        figures["before"] = json.loads(Path(args.before).read_text())
     print(render(figures))
+    if args.json:
+        Path(args.json).write_text(json.dumps(figures, indent=1) + "\n")
     if args.store:
         STORE.write_text(json.dumps(figures, indent=1) + "\n")
         from pmsm.report import replace_block

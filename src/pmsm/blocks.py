@@ -37,7 +37,7 @@ from numba.typed import List
 
 from pmsm.jit import inline_kernel, kernel
 from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
-from pmsm.step import LOCK_MIN_S, LOCK_START_S, finish, load_acc, loop_parts, stage_key, store_acc
+from pmsm.step import ACC, LOCK_MIN_S, LOCK_START_S, finish, load_acc, loop_parts, stage_key, store_acc
 
 __all__ = ["BlockParts", "block_parts", "compile_blocks", "has_block_form", "native_forms", "use_blocks"]
 
@@ -369,7 +369,7 @@ def compile_blocks(spec):
     pl, es, ct, actuator, sensor = spec
     bp = block_parts(pl, es, actuator, sensor)
     work, start, command, advance, account = bp.work, bp.start, bp.command, bp.advance, bp.account
-    n_noise, n_ts = bp.n_noise, max(bp.n_state, 1)
+    n_noise, n_ts, n_acc = bp.n_noise, max(bp.n_state, 1), len(ACC)
     native_c = ct.block_init is not None and ct.block_step is not None
     ctrl_init, ctrl_step = (ct.block_init, ct.block_step) if native_c else _lane_controller(ct.init, ct.step)
 
@@ -394,7 +394,7 @@ def compile_blocks(spec):
         L = np.empty((4, 4))
         wv = np.empty(4)
         CW = np.zeros((cw_size, B))
-        ACC = np.zeros((11, B))  # the runs' accumulators (pmsm.step.ACC)
+        ACC = np.zeros((n_acc, B))  # the runs' accumulators (pmsm.step.ACC), run b's in column b
         LOADS = np.empty(B)
         T = np.zeros(B, dtype=np.int64)
         alive = np.ones(B, dtype=np.bool_)

@@ -20,7 +20,7 @@ from numba.typed import List
 
 from pmsm.blocks import BlockParts
 from pmsm.inverter import limit_dq
-from pmsm.jit import kernel
+from pmsm.jit import inline_kernel, kernel
 from pmsm.observation import write_observation
 from pmsm.step import LOCK_MIN_S, LOCK_START_S, METRICS, finish, load_acc
 
@@ -68,7 +68,7 @@ def compile_env(bp: BlockParts):
     """
     start, restart, command, advance, account = bp.start, bp.restart, bp.command, bp.advance, bp.account
 
-    @kernel
+    @inline_kernel
     def begin(P, S, W, k, b, scr):
         """Run ``I[r, RUN]`` of seed ``I[r, SEED]`` (``r = k B + b``) from its start in lane ``b`` of block ``k``."""
         tp, ep, x0, P0, F0 = P[1], P[3], P[4], P[5], P[6]
@@ -80,7 +80,7 @@ def compile_env(bp: BlockParts):
         I[r, T_] = 0
         I[r, STATUS] = RUNNING
 
-    @kernel
+    @inline_kernel
     def emit(P, S, k, b, t, ob, OBS):
         """Lane ``b`` of block ``k``'s observation of sample ``t`` into its row of ``OBS`` (a real run's), and the
         cosine and sine of its angle into ``CS`` (the frame of the next action)."""
