@@ -123,9 +123,9 @@ M = [
     Mutation("plant: no process noise on the angle", "plants.py",
              "    for i in range(4):\n        x_next[i] += F[i, 0]",
              "    for i in range(3):\n        x_next[i] += F[i, 0]", PLANT),
-    Mutation("sensor: both axes draw the same normal", "sensor.py", "i_beta + F[1, 0] * z0 + F[1, 1] * z1",
-             "i_beta + F[1, 0] * z0 + F[1, 1] * z0", PLANT),
-    Mutation("prior: the angle reuses the speed's normal", "engine.py", "F0[i, 2] * z[2] + F0[i, 3] * z[3]",
+    Mutation("sensor: both axes draw the same normal", "sensor.py", "y_beta + F[1, 0] * z0 + F[1, 1] * z1",
+             "y_beta + F[1, 0] * z0 + F[1, 1] * z0", PLANT),
+    Mutation("prior: the angle reuses the speed's normal", "step.py", "F0[i, 2] * z[2] + F0[i, 3] * z[3]",
              "F0[i, 2] * z[2] + F0[i, 3] * z[2]", PRIOR),
     Mutation("EKF: Q scaled by 1.5", "estimators/ekf.py",
              "EKFParams(coeffs(config), config.noise.Q_array, config.noise.R_array)",
@@ -137,9 +137,9 @@ M = [
     Mutation("jit: closures keep numba's symbol (the first cached loop serves the second)", "jit.py",
              "            _qualify(f, ident)\n", "            pass\n", OWN_LOOP),
     Mutation("engine: loops keyed without the controller (one loop for pi and oracle)", "engine.py",
-             "c.init, c.step, ideal)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, "
+             "c.init, c.step)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, "
              "c.block_init, c.block_step)",
-             "c.init, ideal)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, c.block_init)",
+             "c.init)\n    key += (p.block_step, p.block_init, e.block_init, e.block_step, c.block_init)",
              OWN_LOOP),
 ]  # fmt: skip
 
