@@ -128,8 +128,18 @@ class Kernels(NamedTuple):
 def kernels(spec: LoopSpec) -> Kernels:
     """Compile the single-run and batch kernels of one plug-in combination (cached per process).
 
-    The cache is keyed on the plug-ins' compiled functions only, so variants that differ in their
-    parameters (options, names) share one compilation.
+    The cache is keyed on the plug-ins' and the truth stages' compiled functions only, so variants that differ in
+    their parameters (options, names) share one compilation.
+
+    Parameters
+    ----------
+    spec
+        The plug-ins and the truth's stages.
+
+    Returns
+    -------
+    Kernels
+        The loop's kernels (the block kernel compiled when first asked for).
     """
     p, e, c, actuator, sensor = spec
     key = (p.step, p.n_noise, e.init, e.step, e.aux, e.nees_start, e.covariance, c.init, c.step)
