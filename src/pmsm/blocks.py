@@ -37,7 +37,8 @@ from numba.typed import List
 
 from pmsm.jit import inline_kernel, kernel
 from pmsm.rng import ESTIMATOR, PLANT, new_stream, normals
-from pmsm.step import ACC, LOCK_MIN_S, LOCK_START_S, finish, load_acc, loop_parts, stage_key, store_acc
+from pmsm.step import ACC, LOCK_MIN_S, LOCK_START_S, drive, finish, load_acc, loop_parts, stage_key, store_acc
+from pmsm.transforms import wrap_angle
 
 __all__ = ["BlockParts", "block_parts", "compile_blocks", "has_block_form", "native_forms", "use_blocks"]
 
@@ -263,7 +264,7 @@ _BLOCK_PARTS: dict[tuple, BlockParts] = {}
 
 def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
     parts = loop_parts(pl, es, actuator, sensor)
-    draw, command, actuate, take = parts.draw, parts.command, parts.actuate, parts.take
+    draw, act, sen = parts.draw, parts.act, parts.sen
     diverging, count_input, accumulate = parts.diverging, parts.count_input, parts.accumulate
     n_noise = parts.n_noise
     native_p = pl.block_step is not None
@@ -302,10 +303,11 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
 
     @inline_kernel
     def block_command(ap, U, Y, UE, ACC, go):
+        # the pieces on the runs' scalars, not on views of their columns (a view costs its reference count)
         for b in range(U.shape[1]):
-            command(ap, U[:, b], Y[:, b], UE[:, b])
+            U[0, b], U[1, b], UE[0, b], UE[1, b] = drive(ap, U[0, b], U[1, b], Y[0, b], Y[1, b])
             if go[b]:
-                store_acc(ACC, b, count_input(load_acc(ACC, b), U[:, b]))
+                store_acc(ACC, b, count_input(load_acc(ACC, b), U[0, b], U[1, b]))
 
     @inline_kernel
     def advance(pp, tp, ap, ep, ew, pw, ST, z, Z, X, Xn, Y, U, UE, UA, TS, XH, PH, NIS, LOADS, same):
@@ -318,7 +320,7 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
             for i in range(n_noise):
                 Z[i, b] = z[i]
         for b in range(B):
-            actuate(tp, TS[:, b], U[:, b], X[:, b], UA[:, b])
+            UA[0, b], UA[1, b] = act(tp.actuator, TS[:, b], U[0, b], U[1, b], X[0, b], X[1, b])
         if native_p:  # a compile-time constant: the other branch is pruned
             if same:
                 plant_block(pp, X, UA, LOADS[0], Z, Xn, pw[0])
@@ -327,7 +329,11 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
         else:
             lane_plant(pp, X, UA, LOADS, Z, Xn, pw[1])
         for b in range(B):
-            take(tp, TS[:, b], X[:, b], Xn[:, b], Z[:, b], Y[:, b])
+            X[0, b] = Xn[0, b]
+            X[1, b] = Xn[1, b]
+            X[2, b] = Xn[2, b]
+            X[3, b] = wrap_angle(Xn[3, b])
+            Y[0, b], Y[1, b] = sen(tp.sensor, TS[:, b], X[0, b], X[1, b], Z[4, b], Z[5, b])
         est_step(ep, XH, PH, ew, UE, Y, NIS)
 
     @inline_kernel

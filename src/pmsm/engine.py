@@ -195,7 +195,7 @@ def _compile(spec: LoopSpec) -> Kernels:
             if record:
                 est_aux(ep, ew, aux)
                 _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y, ref[t], load[t], aux)
-            acc = count_input(acc, u)
+            acc = count_input(acc, u[0], u[1])
             nis = advance(pp, tp, ap, ep, ew, st, z, x, x_next, y, u, ue, ua, ts, xh, Ph, load[t])
             t += 1
             if diverging(x, xh, Ph, u):

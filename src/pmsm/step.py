@@ -5,7 +5,7 @@ block's runs) and the environments (:mod:`pmsm.gym`) compose the same scalar pie
 run does the same arithmetic in the same order whichever loop runs it. A step from sample ``t`` to ``t + 1``::
 
     command(ap, u, y, ue)              # the drive: u_t within the voltage limit, dead-time compensated
-    count_input(acc, u) -> acc         # J_u
+    count_input(acc, u0, u1) -> acc    # J_u
     actuate(tp, ts, u, x, ua)          # the truth's actuator stages: the voltage reaching the motor
     plant step                         # x_{t+1} (a plug-in)
     take(tp, ts, x, x_next, z, y)      # x_{t+1} (theta wrapped) and the truth's sensor stages: y_{t+1}
@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pmsm.inverter import compensate, saturate
+from pmsm.inverter import compensate, limit
 from pmsm.jit import inline_kernel, kernel
 from pmsm.linalg import chol_solve_quad
 from pmsm.plugins import Estimator, Plant, Stage
@@ -47,6 +47,7 @@ __all__ = [
     "chain",
     "count_input",
     "diverging",
+    "drive",
     "finish",
     "loop_parts",
     "stage_key",
@@ -150,11 +151,18 @@ def block_chain(stages: tuple[Stage, ...]):
 
 
 @inline_kernel
+def drive(ap, u_alpha: float, u_beta: float, y_alpha: float, y_beta: float):
+    """The drive on scalars: the command within the voltage limit, dead-time compensated with the reading ``y``.
+    Returns the command sent and the voltage the estimator is told reaches the motor
+    (:func:`pmsm.inverter.compensate`)."""
+    u_alpha, u_beta = limit(ap.co, u_alpha, u_beta)
+    return compensate(ap, u_alpha, u_beta, y_alpha, y_beta)
+
+
+@inline_kernel
 def command(ap, u, y, ue) -> None:
-    """The drive: ``u`` (2,) within the voltage limit, dead-time compensated with the reading ``y``; ``ue`` the
-    voltage the estimator is told reaches the motor (:func:`pmsm.inverter.compensate`)."""
-    saturate(ap.co, u)
-    u[0], u[1], ue[0], ue[1] = compensate(ap, u[0], u[1], y[0], y[1])
+    """:func:`drive` on one run's arrays: ``u`` (2,) in place, ``ue`` written."""
+    u[0], u[1], ue[0], ue[1] = drive(ap, u[0], u[1], y[0], y[1])
 
 
 @inline_kernel
@@ -167,10 +175,10 @@ def diverging(x, xh, Ph, u) -> bool:
 
 
 @inline_kernel
-def count_input(acc, u):
+def count_input(acc, u_alpha: float, u_beta: float):
     """``acc`` with the input ``u_t`` counted in ``J_u``."""
     J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
-    J_u += u[0] * u[0] + u[1] * u[1]
+    J_u += u_alpha * u_alpha + u_beta * u_beta
     return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
 
 
@@ -211,6 +219,8 @@ class LoopParts(NamedTuple):
 
     draw: object
     start: object
+    act: object  # the actuator chain on scalars (pmsm.step.chain): (tp.actuator, ts, u0, u1, i0, i1) -> (u0, u1)
+    sen: object  # the sensor chain on scalars: (tp.sensor, ts, i0, i1, z0, z1) -> (y0, y1)
     command: object
     actuate: object
     take: object
@@ -319,7 +329,7 @@ def _compile_parts(plant: Plant, estimator: Estimator, actuator: tuple, sensor: 
         return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
 
     n_state = state_size(actuator) + state_size(sensor)
-    return LoopParts(draw, start, command, actuate, take, advance, diverging, count_input, accumulate, finish,
+    return LoopParts(draw, start, act, sen, command, actuate, take, advance, diverging, count_input, accumulate, finish,
                      max(plant.n_noise, 6), n_state)  # fmt: skip
 
 
