@@ -1,7 +1,8 @@
 """The standstill scenario (issue 22): does any estimator and controller hold the rotor where there is no back-EMF?
 
 Reads the study stores of ``studies/standstill.toml`` and ``studies/standstill_gsf_imm.toml`` (every
-estimator with PI, cautious and dual, 1,000 runs, seed 0, the same runs in both) and replays the first ``REPLAY`` runs of each cell sample by sample (:func:`pmsm.simulate`, the same
+estimator with PI, cautious and dual, 1,000 runs, seed 0, the same runs in both) and replays the first
+``REPLAY`` runs of each cell sample by sample (:func:`pmsm.simulate`, the same
 runs bit for bit) for what the per-run rows do not hold: the wrapped angle error at the end (3 s), the true
 speed there, how far the rotor turned after the request went to zero, and the probing current (the RMS of the
 d current in the true rotor frame after 0.5 s, which carries no torque). Writes docs/results/standstill.json

@@ -7,7 +7,9 @@ fraction of a second; looking a plug-in up imports its module (and numba) once. 
 
 - :data:`pmsm.estimators.ESTIMATORS` and :data:`pmsm.controllers.CONTROLLERS`, declared in those packages'
   ``__init__``;
-- :data:`PLANTS`, declared here (``pmsm.truth.plants`` re-exports it).
+- :data:`PLANTS`, declared here (``pmsm.truth.plants`` re-exports it);
+- :data:`STAGES`, the truth's non-idealities between the drive and the motor and at the sensor
+  (:class:`pmsm.plugins.contracts.Stage`), declared here: a loop composes those its scenario's truth has, in this order.
 
 A test loads every entry and checks that the record's name and description are the ones registered here,
 and that no plug-in record of the package is left unregistered.
@@ -20,7 +22,7 @@ import importlib
 from collections.abc import Callable, Iterator, Mapping
 from typing import Generic, TypeVar
 
-__all__ = ["PLANTS", "Registry", "close_names", "unknown_name"]
+__all__ = ["PLANTS", "STAGES", "Registry", "close_names", "unknown_name"]
 
 T = TypeVar("T")
 
@@ -191,6 +193,30 @@ PLANTS: Registry = Registry(
             "the continuous model (1), RK4 with n_sub substeps per sample (voltage and load held), "
             "N(0, Q) process noise",
             "pmsm.truth.plants:CONTINUOUS",
+        ),
+    },
+)
+
+
+STAGES: Registry = Registry(
+    "truth stage",
+    {
+        "computation-delay": (
+            "one-sample computation delay of the voltage (truth.delay_samples)",
+            "pmsm.truth.inverter:DELAY",
+        ),
+        "dead-time": (
+            "the inverter's dead-time voltage error -U_dt sign(i) per phase (truth.inverter)",
+            "pmsm.truth.inverter:DEAD_TIME",
+        ),
+        "sensor-gain-offset": (
+            "current sensor gain and offset per axis (truth.sensor)",
+            "pmsm.truth.sensor:GAIN_OFFSET",
+        ),
+        "sensor-noise": ("model (4)'s current-sensor noise N(0, R)", "pmsm.truth.sensor:NOISE"),
+        "sensor-quantization": (
+            "the ADC's rounding to truth.sensor.quantization [A]",
+            "pmsm.truth.sensor:QUANTIZATION",
         ),
     },
 )
