@@ -5,8 +5,8 @@ drive: the engine applies it to every controller output, so the estimator sees t
 commanded within the limit; controllers may also call it to plan with it. What a real inverter adds on the
 way to the motor (a one-sample delay, the dead-time error) belongs to the scenario's truth: each is a
 :class:`pmsm.plugins.contracts.Stage` of kind ``"actuator"`` (:data:`DELAY`, :data:`DEAD_TIME`), in a loop only
-where the truth has it; the estimators do not know it. What the drive knows of it, a nominal dead-time voltage, it uses as real
-drives do (:func:`compensate`): to correct the command and the voltage its estimator is given.
+where the truth has it; the estimators do not know it. What the drive knows of it, a nominal dead-time voltage,
+it uses as real drives do (:func:`compensate`): to correct the command and the voltage its estimator is given.
 """
 
 from __future__ import annotations
