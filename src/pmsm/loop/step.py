@@ -83,7 +83,15 @@ ACC_ZERO = (0.0,) * len(ACC)
 
 
 class TruthParams(NamedTuple):
-    """The parameters of a loop's truth stages, one entry per stage of its chains (:class:`LoopParts`)."""
+    """The parameters of a loop's truth stages, one entry per stage of its chains (:class:`LoopParts`).
+
+    Attributes
+    ----------
+    actuator : tuple
+        Each actuator stage's parameter record, in chain order (``tp.actuator[k]`` for stage ``k``).
+    sensor : tuple
+        Each sensor stage's parameter record, in chain order.
+    """
 
     actuator: tuple
     sensor: tuple
@@ -117,17 +125,52 @@ def _chain(steps: tuple, sizes: tuple, first: int):
 
 def chain(stages: tuple[Stage, ...], first: int = 0):
     """The stages' single forms one after the other: ``f(params, ts, a0, a1, b0, b1) -> (a0, a1)``, where
-    ``params[k]`` is stage ``k``'s parameters and its state is ``ts[first + ...]`` (the stages' slices in order)."""
+    ``params[k]`` is stage ``k``'s parameters and its state is ``ts[first + ...]`` (the stages' slices in order).
+
+    Parameters
+    ----------
+    stages : tuple of Stage
+        The stages of one kind, in the order they act.
+    first : int
+        Where the chain's state begins in the run's stage state ``ts`` (the sensor chain follows the actuator's).
+
+    Returns
+    -------
+    callable
+        The chain as an inline kernel (cached per process for the same steps and sizes).
+    """
     return _chain(tuple(s.step for s in stages), tuple(s.state_size for s in stages), first)
 
 
 def stage_key(actuator: tuple[Stage, ...], sensor: tuple[Stage, ...]) -> tuple:
-    """What distinguishes two truths' compiled chains (part of every compile-cache key)."""
+    """What distinguishes two truths' compiled chains (part of every compile-cache key).
+
+    Parameters
+    ----------
+    actuator, sensor : tuple of Stage
+        The truth's stages of each kind, in chain order.
+
+    Returns
+    -------
+    tuple
+        Each stage's step and state size, the actuator's and the sensor's separated by ``None``.
+    """
     return (*((s.step, s.state_size) for s in actuator), None, *((s.step, s.state_size) for s in sensor))
 
 
 def state_size(stages: tuple[Stage, ...]) -> int:
-    """Per-run state values of ``stages`` together."""
+    """Per-run state values of ``stages`` together.
+
+    Parameters
+    ----------
+    stages : tuple of Stage
+        The stages of a chain.
+
+    Returns
+    -------
+    int
+        The sum of their ``state_size`` (0 for no stage).
+    """
     return sum(s.state_size for s in stages)
 
 
@@ -143,7 +186,18 @@ def _block_chain(f):
 
 def block_chain(stages: tuple[Stage, ...]):
     """The block form of :func:`chain` (a stage's block form is its single form lane by lane):
-    ``block(params, TS, A, B)`` with ``TS`` (state size, B), ``A`` (2, B) transformed in place, ``B`` (2, B)."""
+    ``block(params, TS, A, B)`` with ``TS`` (state size, B), ``A`` (2, B) transformed in place, ``B`` (2, B).
+
+    Parameters
+    ----------
+    stages : tuple of Stage
+        The stages of one kind, in the order they act.
+
+    Returns
+    -------
+    callable
+        The block kernel (cached per process for the same chain).
+    """
     return _block_chain(chain(stages))
 
 
@@ -154,7 +208,24 @@ def block_chain(stages: tuple[Stage, ...]):
 def drive(ap, u_alpha: float, u_beta: float, y_alpha: float, y_beta: float):
     """The drive on scalars: the command within the voltage limit, dead-time compensated with the reading ``y``.
     Returns the command sent and the voltage the estimator is told reaches the motor
-    (:func:`pmsm.truth.inverter.compensate`)."""
+    (:func:`pmsm.truth.inverter.compensate`).
+
+    Parameters
+    ----------
+    ap : ActuatorParams
+        The drive's limit and compensation (:class:`pmsm.truth.inverter.ActuatorParams`).
+    u_alpha, u_beta : float
+        The controller's command [V].
+    y_alpha, y_beta : float
+        The current reading that decides the compensation's sign [A].
+
+    Returns
+    -------
+    u_alpha, u_beta : float
+        The command sent, within the limit [V].
+    ue_alpha, ue_beta : float
+        The voltage the estimator is told reaches the motor [V].
+    """
     u_alpha, u_beta = limit(ap.co, u_alpha, u_beta)
     return compensate(ap, u_alpha, u_beta, y_alpha, y_beta)
 
@@ -167,7 +238,26 @@ def command(ap, u, y, ue) -> None:
 
 @inline_kernel
 def diverging(x, xh, Ph, u) -> bool:
-    """Whether the truth ``x``, the belief ``xh, Ph`` or the input ``u`` holds a non-finite value (a run stops)."""
+    """Whether the truth ``x``, the belief ``xh, Ph`` or the input ``u`` holds a non-finite value (a run stops).
+
+    One sum is tested rather than each value: a NaN or an infinity anywhere makes it non-finite.
+
+    Parameters
+    ----------
+    x : ndarray
+        The true state (4,).
+    xh : ndarray
+        The estimate (4,).
+    Ph : ndarray
+        The estimate's covariance (4, 4); its diagonal and last column are tested.
+    u : ndarray
+        The input (2,) [V].
+
+    Returns
+    -------
+    bool
+        True where a value is non-finite.
+    """
     chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
     for i in range(4):
         chk += Ph[i, i] + Ph[i, 3]
@@ -176,7 +266,20 @@ def diverging(x, xh, Ph, u) -> bool:
 
 @inline_kernel
 def count_input(acc, u_alpha: float, u_beta: float):
-    """``acc`` with the input ``u_t`` counted in ``J_u``."""
+    """``acc`` with the input ``u_t`` counted in ``J_u``.
+
+    Parameters
+    ----------
+    acc : tuple of float
+        The run's accumulators (:data:`ACC`).
+    u_alpha, u_beta : float
+        The input ``u_t`` [V].
+
+    Returns
+    -------
+    tuple of float
+        ``acc`` with ``u_alpha**2 + u_beta**2`` added to ``J_u`` [V^2].
+    """
     J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
     J_u += u_alpha * u_alpha + u_beta * u_beta
     return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
@@ -184,7 +287,25 @@ def count_input(acc, u_alpha: float, u_beta: float):
 
 @inline_kernel
 def finish(acc, out, t, diverged, tail_start, lock_min, dt) -> None:
-    """The :data:`METRICS` row ``out`` of a run that stopped after ``t`` steps (``diverged``: at step ``t``)."""
+    """The :data:`METRICS` row ``out`` of a run that stopped after ``t`` steps (``diverged``: at step ``t``).
+
+    Parameters
+    ----------
+    acc : tuple of float
+        The run's accumulators (:data:`ACC`).
+    out : ndarray
+        The run's metrics row (len(METRICS),), written.
+    t : int
+        Steps completed.
+    diverged : bool
+        Whether step ``t`` turned a value non-finite (its sums are then left out).
+    tail_start : int
+        The first step of the horizon's last quarter.
+    lock_min : float
+        Steps an angle error above :data:`LOCK_ANGLE` must last to count as lost lock [-].
+    dt : float
+        Sampling period [s].
+    """
     lock_run, lock_steps = acc[9], acc[10]
     if lock_run >= lock_min:
         lock_steps += lock_run
@@ -215,6 +336,37 @@ class LoopParts(NamedTuple):
     y, u, ue, ua, ts, xh, Ph, T_L) -> NIS``: the step from the commanded ``u_t`` to the update with ``y_{t+1}``.
     ``accumulate(acc, x, xh, Ph, err, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min) -> acc``:
     step ``t``'s metrics (``err``, ``L``, ``wv`` scratch).
+
+    Attributes
+    ----------
+    draw : callable
+        The initial truth, stage state and reading (above).
+    start : callable
+        ``draw`` and the estimator's initialisation (above).
+    act : callable
+        The actuator chain on scalars (:func:`chain`).
+    sen : callable
+        The sensor chain on scalars, its state after the actuator's.
+    command : callable
+        :func:`drive` on one run's arrays.
+    actuate : callable
+        ``act`` on one run's arrays: ``ua`` from ``u`` and the true current.
+    take : callable
+        The plant's next state into ``x`` (theta wrapped) and the reading ``y_{t+1}``.
+    advance : callable
+        One step (above).
+    diverging : callable
+        :func:`diverging`.
+    count_input : callable
+        :func:`count_input`.
+    accumulate : callable
+        Step ``t``'s metrics (above).
+    finish : callable
+        :func:`finish`.
+    n_noise : int
+        Normals drawn per step (at least 6: the plant's and the sensor's).
+    n_state : int
+        The truth stages' per-run state values.
     """
 
     draw: object
