@@ -42,7 +42,6 @@ TODO_MODULES = {
     "pmsm.gym.vector",
     "pmsm.truth.inverter",
     "pmsm.plugins.contracts",
-    "pmsm.truth.sensor",
     "pmsm.loop.simulation",
 }
 

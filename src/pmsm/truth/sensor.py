@@ -23,15 +23,41 @@ __all__ = ["GAIN_OFFSET", "NOISE", "QUANTIZATION", "GainOffsetParams", "NoisePar
 
 
 class NoiseParams(NamedTuple):
+    """The parameters of :data:`NOISE`: a factor of the noise covariance, so that one step draws ``v = F_R z``.
+
+    Attributes
+    ----------
+    F_R : ndarray
+        (2, 2) with ``F_R F_R' = R``, model (4)'s current-noise covariance [A].
+    """
+
     F_R: np.ndarray  # (2, 2), F_R F_R' = R [A^2]
 
 
 class GainOffsetParams(NamedTuple):
+    """The parameters of :data:`GAIN_OFFSET`, per axis (alpha, beta).
+
+    Attributes
+    ----------
+    gain : ndarray
+        (2,) each axis's gain [-] (1: exact).
+    offset : ndarray
+        (2,) each axis's offset [A].
+    """
+
     gain: np.ndarray  # (2,) per axis
     offset: np.ndarray  # (2,) [A]
 
 
 class QuantizationParams(NamedTuple):
+    """The parameters of :data:`QUANTIZATION`: the ADC's step.
+
+    Attributes
+    ----------
+    step : float
+        The ADC step [A], > 0 (a truth without quantization has no such stage).
+    """
+
     step: float  # ADC step [A], > 0
 
 
