@@ -40,7 +40,6 @@ TODO_MODULES = {
     "pmsm.gym.env",
     "pmsm.gym.kernels",
     "pmsm.gym.vector",
-    "pmsm.truth.inverter",
     "pmsm.plugins.contracts",
     "pmsm.loop.simulation",
 }

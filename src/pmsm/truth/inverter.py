@@ -37,7 +37,20 @@ __all__ = [
 
 @inline_kernel
 def limit(co: Coeffs, u_alpha: float, u_beta: float) -> tuple[float, float]:
-    """The voltage limit on scalars: the box clips each axis, the circle keeps the direction of ``u``."""
+    """The voltage limit on scalars: the box clips each axis, the circle keeps the direction of ``u``.
+
+    Parameters
+    ----------
+    co : Coeffs
+        The nominal drive's coefficients: ``u_max`` [V] and ``limit_box`` (nonzero: the box, else the circle).
+    u_alpha, u_beta : float
+        The command [V].
+
+    Returns
+    -------
+    u_alpha, u_beta : float
+        The command within the limit [V] (unchanged where it is within).
+    """
     m = co.u_max
     if co.limit_box != 0.0:
         return min(max(u_alpha, -m), m), min(max(u_beta, -m), m)
@@ -52,20 +65,60 @@ def limit(co: Coeffs, u_alpha: float, u_beta: float) -> tuple[float, float]:
 def limit_dq(co: Coeffs, c: float, s: float, u_d: float, u_q: float) -> tuple[float, float]:
     """The alpha-beta voltage of ``u_d, u_q`` given in the frame at the angle whose cosine and sine are ``c, s``
     (the inverse Park transform), within the limit (:func:`limit`). The last stage of the PI cascade, and how an
-    agent's d-q action becomes a voltage (:mod:`pmsm.gym`)."""
+    agent's d-q action becomes a voltage (:mod:`pmsm.gym`).
+
+    Parameters
+    ----------
+    co : Coeffs
+        The nominal drive's coefficients: ``u_max`` [V] and ``limit_box`` (nonzero: the box, else the circle).
+    c, s : float
+        Cosine and sine of the frame's angle [-].
+    u_d, u_q : float
+        The voltage in that frame [V].
+
+    Returns
+    -------
+    u_alpha, u_beta : float
+        The alpha-beta voltage within the limit [V].
+    """
     return limit(co, c * u_d - s * u_q, s * u_d + c * u_q)
 
 
 @inline_kernel
 def saturate(co: Coeffs, u: np.ndarray) -> None:
-    """Project ``u`` (2,) onto the voltage limit, in place (:func:`limit`)."""
+    """Project ``u`` (2,) onto the voltage limit, in place (:func:`limit`).
+
+    Parameters
+    ----------
+    co : Coeffs
+        The nominal drive's coefficients: ``u_max`` [V] and ``limit_box`` (nonzero: the box, else the circle).
+    u : ndarray
+        The voltage (2,) [V], overwritten.
+    """
     u[0], u[1] = limit(co, u[0], u[1])
 
 
 class ActuatorParams(NamedTuple):
     """The drive's side of the actuator: the voltage limit and the dead-time compensation (:func:`compensate`),
     with the scenario's truth values (``U_dt``, ``delay``) that its stages (:data:`DELAY`, :data:`DEAD_TIME`) get
-    as their own parameters."""
+    as their own parameters.
+
+    Attributes
+    ----------
+    co : Coeffs
+        The nominal drive: the voltage limit and ``dt``.
+    U_dt : float
+        The truth's dead-time voltage error per phase [V].
+    delay : int
+        Computation delay in samples (1: the voltage computed at ``t`` is applied from ``t + 1`` to ``t + 2``).
+    U_comp : float
+        The drive's nominal dead-time voltage [V] (0: no compensation).
+    i_band : float
+        Half-width of the band in which the compensation's sign is linear [A], so noise near a zero crossing
+        does not flip it.
+    precompensate : bool
+        Whether the estimated error is subtracted from the command (else only the estimator is told of it).
+    """
 
     co: Coeffs  # the nominal drive: the voltage limit and dt
     U_dt: float  # the truth's dead-time voltage error per phase [V]
@@ -92,6 +145,18 @@ def dead_time_error(U_dt: float, i_alpha: float, i_beta: float) -> tuple[float, 
 
     The dead time between the switching of a leg's two transistors makes the phase voltage lag the
     command by about ``U_dt = V_dc t_dead / T_s`` against the phase current (Holtz, Proc. IEEE 1994).
+
+    Parameters
+    ----------
+    U_dt : float
+        The dead-time voltage error per phase [V].
+    i_alpha, i_beta : float
+        The phase currents in alpha-beta [A], whose signs set the error's.
+
+    Returns
+    -------
+    e_alpha, e_beta : float
+        The voltage error [V].
     """
     i_b, i_c = _phase_currents(i_alpha, i_beta)
     return _clarke(-U_dt * np.sign(i_alpha), -U_dt * np.sign(i_b), -U_dt * np.sign(i_c))
@@ -106,7 +171,22 @@ def _smooth_sign(i: float, band: float) -> float:
 def dead_time_estimate(U: float, band: float, i_alpha: float, i_beta: float) -> tuple[float, float]:
     """:func:`dead_time_error` as a drive estimates it from measured currents: each phase's sign smoothed
     linearly over ``+-band`` [A], so that measurement noise near a zero crossing does not flip the correction
-    (as phobia does; VESC uses the plain sign)."""
+    (as phobia does; VESC uses the plain sign).
+
+    Parameters
+    ----------
+    U : float
+        The drive's nominal dead-time voltage per phase [V].
+    band : float
+        Half-width of the linear band of each phase's sign [A].
+    i_alpha, i_beta : float
+        The measured currents [A].
+
+    Returns
+    -------
+    e_alpha, e_beta : float
+        The estimated voltage error ``e_hat`` [V].
+    """
     i_b, i_c = _phase_currents(i_alpha, i_beta)
     return _clarke(-U * _smooth_sign(i_alpha, band), -U * _smooth_sign(i_b, band), -U * _smooth_sign(i_c, band))
 
@@ -118,6 +198,22 @@ def compensate(ap: ActuatorParams, u_alpha: float, u_beta: float, y_alpha: float
     Returns ``(c_alpha, c_beta, v_alpha, v_beta)``: the command sent to the inverter (``u - e_hat`` within the
     voltage limit where ``precompensate``, else ``u``) and the voltage the estimator is told reaches the motor,
     the command plus ``e_hat`` (:func:`dead_time_estimate`). Without compensation both are ``u``.
+
+    Parameters
+    ----------
+    ap : ActuatorParams
+        The drive's limit and compensation.
+    u_alpha, u_beta : float
+        The command, already within the limit [V].
+    y_alpha, y_beta : float
+        The measured currents [A].
+
+    Returns
+    -------
+    c_alpha, c_beta : float
+        The command sent to the inverter [V].
+    v_alpha, v_beta : float
+        The voltage the estimator is told reaches the motor [V].
     """
     if ap.U_comp <= 0.0:
         return u_alpha, u_beta, u_alpha, u_beta
@@ -131,10 +227,26 @@ def compensate(ap: ActuatorParams, u_alpha: float, u_beta: float, y_alpha: float
 
 
 class DelayParams(NamedTuple):
+    """The parameters of :data:`DELAY`.
+
+    Attributes
+    ----------
+    samples : int
+        The delay in samples (1: the voltage computed at ``t`` reaches the motor from ``t + 1`` to ``t + 2``).
+    """
+
     samples: int  # 1: the voltage computed at t reaches the motor from t + 1 to t + 2
 
 
 class DeadTimeParams(NamedTuple):
+    """The parameters of :data:`DEAD_TIME`.
+
+    Attributes
+    ----------
+    U_dt : float
+        The truth's dead-time voltage error per phase [V].
+    """
+
     U_dt: float  # the truth's dead-time voltage error per phase [V]
 
 
