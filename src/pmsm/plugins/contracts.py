@@ -72,13 +72,45 @@ AUX = ("T_L_hat", "var_T_L", "mirror_mass")
 
 @kernel
 def no_aux(ep, ws, out) -> None:
-    """The default :attr:`Estimator.aux`: nothing beyond the belief."""
+    """The default :attr:`Estimator.aux`: nothing beyond the belief.
+
+    Parameters
+    ----------
+    ep : tuple
+        The estimator's parameters (unused).
+    ws : tuple
+        The estimator's per-run work (unused).
+    out : ndarray
+        (len(AUX),), filled with NaN.
+    """
     for i in range(out.shape[0]):
         out[i] = math.nan
 
 
 @dataclass(frozen=True)
 class Plant:
+    """A plant plug-in: the true motor's discrete-time step (module docstring: the contract of ``step``).
+
+    Attributes
+    ----------
+    name : str
+        The registry name (``--estimator`` and the like, study keys).
+    description : str
+        One line for listings.
+    step : callable
+        ``step(pp, x, u, T_L, z, x_next)``, compiled.
+    make_params : callable
+        ``(plant config, **options) -> params``.
+    n_noise : int
+        Standard normals drawn per step (``z[:4]`` process, ``z[4:6]`` sensor).
+    options : tuple of str
+        Keyword options of ``make_params``, set by the scenario's truth.
+    block_step : callable or None
+        The block form of ``step`` (None: the plant runs lane by lane from ``step``).
+    block_init : callable or None
+        ``(pp, B) -> W``, the block form's scratch (None: it needs none).
+    """
+
     name: str
     description: str
     step: Any
@@ -91,6 +123,32 @@ class Plant:
 
 @dataclass(frozen=True)
 class Estimator:
+    """An estimator plug-in: its belief's initialisation and its step (module docstring: the contracts).
+
+    Attributes
+    ----------
+    name : str
+        The registry name (``--estimator`` and the like, study keys).
+    description : str
+        One line for listings.
+    init : callable
+        ``init(ep, x0, P0, y0, xh, Ph, st) -> ws``, compiled.
+    step : callable
+        ``step(ep, xh, Ph, ws, u, y) -> NIS``, compiled.
+    make_params : callable
+        ``(config, **options) -> params``; raises ValueError on bad options.
+    nees_start : int
+        The belief's states from this index on are estimated (NEES is taken over them).
+    options : tuple of str
+        Keyword options of ``make_params`` (``--eopt``).
+    aux : callable
+        ``(ep, ws, out) -> None``: fills :data:`AUX`, called only when a trajectory is recorded.
+    covariance : bool
+        False: ``Ph`` is a stated fixed covariance, not a belief (NEES is reported as NaN).
+    block_init, block_step : callable or None
+        The block forms of ``init`` and ``step`` (None: the per-run path only).
+    """
+
     name: str
     description: str
     init: Any
@@ -106,6 +164,28 @@ class Estimator:
 
 @dataclass(frozen=True)
 class Controller:
+    """A controller plug-in: the input ``u_t`` from the belief and the speed request (module docstring).
+
+    Attributes
+    ----------
+    name : str
+        The registry name (``--estimator`` and the like, study keys).
+    description : str
+        One line for listings.
+    init : callable
+        ``init(cp, ws)``, compiled: the run's controller state.
+    step : callable
+        ``step(cp, ws, xh, Ph, x, ref, t, u)``, compiled: writes ``u_t``.
+    make_params : callable
+        ``(config, **options) -> params``; raises ValueError on bad options.
+    work_size : callable
+        ``params -> int``: values of the per-run state ``ws`` (zero-initialised ``float64``).
+    options : tuple of str
+        Keyword options of ``make_params`` (``--copt``).
+    block_init, block_step : callable or None
+        The block forms of ``init`` and ``step`` (None: the per-run path only).
+    """
+
     name: str
     description: str
     init: Any
@@ -123,7 +203,23 @@ STAGE_KINDS = ("actuator", "sensor")
 
 @dataclass(frozen=True)
 class Stage:
-    """One non-ideality of the truth (module docstring: the contract of ``step``)."""
+    """One non-ideality of the truth (module docstring: the contract of ``step``).
+
+    Attributes
+    ----------
+    name : str
+        The registry name (``--estimator`` and the like, study keys).
+    description : str
+        One line for listings.
+    kind : str
+        One of :data:`STAGE_KINDS`: where the stage acts.
+    step : callable
+        ``step(p, s, a0, a1, b0, b1) -> (a0, a1)``, an inline kernel.
+    make_params : callable
+        ``(scenario, config) -> params``; None: the truth has no such stage (it is left out of the loop).
+    state_size : int
+        Per-run state values (a delay's memory), zeroed at the start of a run.
+    """
 
     name: str
     description: str
