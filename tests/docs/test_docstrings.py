@@ -34,7 +34,6 @@ import pmsm
 # stages, the gym). Remove a module from this list once it passes; the list should shrink to zero.
 TODO_MODULES = {
     "pmsm.loop.blocks",
-    "pmsm.loop.engine",
     "pmsm.gym",
     "pmsm.gym.core",
     "pmsm.gym.env",

@@ -89,7 +89,21 @@ TRAJECTORY = (
 
 class LoopSpec(NamedTuple):
     """What a closed loop is made of: the plug-ins and the truth's stages (:class:`pmsm.plugins.contracts.Stage`) of
-    each kind, in chain order (the default: model (4)'s sensor and an ideal actuator)."""
+    each kind, in chain order (the default: model (4)'s sensor and an ideal actuator).
+
+    Attributes
+    ----------
+    plant : Plant
+        The truth's motor.
+    estimator : Estimator
+        The estimator plug-in.
+    controller : Controller
+        The controller plug-in.
+    actuator : tuple of Stage
+        The truth's actuator stages (delay, dead time), in chain order.
+    sensor : tuple of Stage
+        The truth's sensor stages (noise, gain and offset, quantization), in chain order.
+    """
 
     plant: Plant
     estimator: Estimator
@@ -99,7 +113,35 @@ class LoopSpec(NamedTuple):
 
 
 class LoopArgs(NamedTuple):
-    """The arguments every compiled loop takes first, in this order (:meth:`pmsm.loop.simulation.Loop.args`)."""
+    """The arguments every compiled loop takes first, in this order (:meth:`pmsm.loop.simulation.Loop.args`).
+
+    Attributes
+    ----------
+    pp : tuple
+        The plant's parameters (the truth).
+    tp : TruthParams
+        The truth stages' parameters.
+    ap : ActuatorParams
+        The drive's voltage limit and dead-time compensation.
+    ep : tuple
+        The estimator's parameters (nominal).
+    cp : tuple
+        The controller's parameters (nominal).
+    x0 : ndarray
+        (4,) prior mean ``[i_alpha, i_beta, omega, theta]`` [A, A, rad/s, rad].
+    P0 : ndarray
+        (4, 4) prior covariance.
+    F0 : ndarray
+        (4, 4) with ``F0 F0' = P0``, to draw the true initial state.
+    ref : ndarray
+        (N + 1,) the speed request ``omega_bar_t`` [rad/s].
+    load : ndarray
+        (N,) the load torque ``T_L,t`` [N m].
+    n_steps : int
+        Steps ``N`` per run.
+    seed : int
+        The study's seed; run ``r``'s streams are ``(seed, r)``'s.
+    """
 
     pp: tuple  # plant (truth)
     tp: TruthParams  # the truth's stages
@@ -116,7 +158,20 @@ class LoopArgs(NamedTuple):
 
 
 class Kernels(NamedTuple):
-    """A loop's compiled kernels; each takes the :class:`LoopArgs` first (``*args``), then what is shown."""
+    """A loop's compiled kernels; each takes the :class:`LoopArgs` first (``*args``), then what is shown.
+
+    Attributes
+    ----------
+    run_one : callable
+        ``(*args, run, cw, out_metrics, traj, record)``: one run, its trajectory recorded where ``record``.
+    run_batch : callable
+        ``(*args, runs, cw_size, out_metrics)``: runs one after another, without the GIL.
+    blocks : callable or None
+        ``() -> run_blocks(*args, runs, cw_size, block, out)``: the block kernel (:mod:`pmsm.loop.blocks`),
+        compiled when first asked for.
+    prefer_blocks : bool
+        Whether :func:`run_parallel` runs in blocks by default (:func:`pmsm.loop.blocks.use_blocks`).
+    """
 
     run_one: object  # (*args, run, cw, out_metrics, traj, record)
     run_batch: object  # (*args, runs, cw_size, out_metrics)
@@ -244,6 +299,23 @@ def run_parallel(
 
     Each run writes only its own row of ``out``, and its noise depends only on ``(seed, run)``, so neither
     the split nor the block size changes anything in the results.
+
+    Parameters
+    ----------
+    k : Kernels
+        The loop's kernels.
+    args_before_runs : tuple
+        The :class:`LoopArgs`, passed before the runs.
+    runs : ndarray
+        (R,) int64, the run indices.
+    args_after_runs : tuple
+        What the kernel takes after the runs (``(cw_size,)``).
+    out : ndarray
+        (R, len(METRICS)) metrics, one row per run, written.
+    threads : int or None
+        Threads to split over (None: numba's thread count); at most one per run.
+    block : int or None
+        Runs per block; 1: one run after another; None: the loop's preference.
     """
     n = runs.shape[0]
     threads = min(threads or default_threads(), n)
