@@ -44,7 +44,18 @@ __all__ = ["BlockParts", "block_parts", "compile_blocks", "has_block_form", "nat
 
 
 def native_forms(spec) -> tuple[bool, bool, bool]:
-    """Whether the plant, the estimator and the controller of the loop ``spec`` provide their block forms."""
+    """Whether the plant, the estimator and the controller of the loop ``spec`` provide their block forms.
+
+    Parameters
+    ----------
+    spec : LoopSpec
+        The loop (:class:`pmsm.loop.engine.LoopSpec`): its plant, estimator and controller.
+
+    Returns
+    -------
+    plant, estimator, controller : bool
+        Whether each has its own block form.
+    """
     p, e, c = spec[:3]
     return (
         p.block_step is not None,
@@ -54,7 +65,18 @@ def native_forms(spec) -> tuple[bool, bool, bool]:
 
 
 def has_block_form(spec) -> bool:
-    """Whether every plug-in of the loop ``spec`` provides its block form."""
+    """Whether every plug-in of the loop ``spec`` provides its block form.
+
+    Parameters
+    ----------
+    spec : LoopSpec
+        The loop (:class:`pmsm.loop.engine.LoopSpec`): its plant, estimator and controller.
+
+    Returns
+    -------
+    bool
+        True where the plant, the estimator and the controller all do.
+    """
     return all(native_forms(spec))
 
 
@@ -63,7 +85,18 @@ def use_blocks(spec) -> bool:
     block forms. Run lane by lane, an estimator costs more in a block than alone (its work for B runs crowds the
     cache: pi + gsf 0.80 to 0.82x of the per-run path in runs of benchmarks/closed_loop.py, docs/results.md's speed)
     and a controller gains nothing (lqg 0.96 to 1.04x), so those loops stay on the per-run path (same results)
-    unless a block size is asked for."""
+    unless a block size is asked for.
+
+    Parameters
+    ----------
+    spec : LoopSpec
+        The loop (:class:`pmsm.loop.engine.LoopSpec`): its plant, estimator and controller.
+
+    Returns
+    -------
+    bool
+        True where the estimator and the controller have their block forms.
+    """
     _, e, c = native_forms(spec)
     return e and c
 
@@ -223,6 +256,25 @@ class BlockParts(NamedTuple):
     step on (``LOADS`` (B,) each run's load; ``same``: all equal, so the plant's block form may take it).
     ``account(ACC, X, XH, PH, U, NIS, E, L, wv, ref, T, go, tail_start, lock_start, lock_min, bad) -> n_bad``:
     where ``go``, the divergence check (``bad``) and else step ``T[b]``'s metrics.
+
+    Attributes
+    ----------
+    work : callable
+        The plant's block scratch (above).
+    start : callable
+        Every run from its start (above).
+    restart : callable
+        One lane from the start of another run (above).
+    command : callable
+        The drive's command of every run (above).
+    advance : callable
+        Every run one step on (above).
+    account : callable
+        The divergence check and the metrics of every running lane (above).
+    n_noise : int
+        Normals drawn per run and step (at least 6).
+    n_state : int
+        The truth stages' per-run state values.
     """
 
     work: object
