@@ -39,7 +39,6 @@ TODO_MODULES = {
     "pmsm.gym.kernels",
     "pmsm.gym.vector",
     "pmsm.plugins.contracts",
-    "pmsm.loop.simulation",
 }
 
 # Not walked at all: running the CLI is all that importing it does.

@@ -74,7 +74,31 @@ def _options(plugin: Controller | Estimator, what: str, options: dict | None) ->
 
 @dataclass(frozen=True)
 class Loop:
-    """A closed loop ready to run: the resolved plug-ins, their parameters and the scenario (:func:`prepare_loop`)."""
+    """A closed loop ready to run: the resolved plug-ins, their parameters and the scenario (:func:`prepare_loop`).
+
+    Attributes
+    ----------
+    spec : LoopSpec
+        The plug-ins and the truth's stages.
+    scenario : Scenario
+        The resolved scenario.
+    pp : tuple
+        The plant's parameters (the truth).
+    tp : TruthParams
+        The truth stages' parameters, one entry per stage of ``spec``'s chains.
+    ap : ActuatorParams
+        The drive's voltage limit and dead-time compensation.
+    ep : tuple
+        The estimator's parameters (nominal).
+    cp : tuple
+        The controller's parameters (nominal).
+    F0 : ndarray
+        (4, 4) with ``F0 F0' = P0``, the scenario's prior covariance.
+    cw_size : int
+        Values of a run's controller state.
+    T_L : float
+        Constant load torque of the drive configuration, added to the scenario's profile [N m].
+    """
 
     spec: LoopSpec
     scenario: Scenario
@@ -89,10 +113,24 @@ class Loop:
 
     @property
     def dt(self) -> float:
+        """The sample time [s]."""
         return self.ap.co.dt
 
     def profiles(self, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
-        """The request ``omega_bar_t`` (t = 0..N) and the plant's load ``T_L,t`` (t = 0..N-1)."""
+        """The request ``omega_bar_t`` (t = 0..N) and the plant's load ``T_L,t`` (t = 0..N-1).
+
+        Parameters
+        ----------
+        n_steps : int
+            Steps ``N`` of a run.
+
+        Returns
+        -------
+        ref : ndarray
+            (N + 1,) the speed request [rad/s].
+        load : ndarray
+            (N,) the load torque [N m], the drive's constant load included.
+        """
         ref = np.ascontiguousarray(self.scenario.reference.sample(n_steps + 1, self.dt))
         load = self.scenario.load.sample(n_steps, self.dt)
         if self.T_L != 0.0:
@@ -100,7 +138,20 @@ class Loop:
         return ref, np.ascontiguousarray(load)
 
     def args(self, n_steps: int, seed: int) -> LoopArgs:
-        """The compiled loops' leading arguments for ``n_steps`` samples of the study with ``seed``."""
+        """The compiled loops' leading arguments for ``n_steps`` samples of the study with ``seed``.
+
+        Parameters
+        ----------
+        n_steps : int
+            Steps ``N`` of a run.
+        seed : int
+            The study's seed.
+
+        Returns
+        -------
+        LoopArgs
+            The arguments, in the kernels' order.
+        """
         ref, load = self.profiles(n_steps)
         sc = self.scenario
         return LoopArgs(self.pp, self.tp, self.ap, self.ep, self.cp, sc.x0, sc.P0, self.F0, ref, load, n_steps, seed)
@@ -116,7 +167,30 @@ def prepare_loop(
     estimator_options: dict | None = None,
 ) -> Loop:
     """Resolve the plug-ins and build their parameters: the plant, sensor and inverter from the scenario's
-    truth (its motor parameters over the nominal drive), the estimator and controller from the nominal."""
+    truth (its motor parameters over the nominal drive), the estimator and controller from the nominal.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        The scenario, by name or as a record (:mod:`pmsm.truth.scenarios`).
+    estimator : str or Estimator
+        The estimator, by registry name or as a plug-in.
+    controller : str or Controller
+        The controller, by registry name or as a plug-in.
+    plant : str, Plant or None
+        The truth's motor model (None: the scenario's).
+    config : DriveConfig or None
+        The nominal drive (None: the defaults).
+    controller_options : dict or None
+        Keyword options of the controller's ``make_params`` (``--copt``).
+    estimator_options : dict or None
+        Keyword options of the estimator's ``make_params`` (``--eopt``).
+
+    Returns
+    -------
+    Loop
+        The loop, ready for :func:`pmsm.loop.engine.kernels` and :meth:`Loop.args`.
+    """
     sc = get_scenario(scenario)
     est = _pick(ESTIMATORS, estimator)
     ctrl = _pick(CONTROLLERS, controller)
@@ -160,7 +234,20 @@ def prepare_loop(
 
 
 def horizon_steps(horizon_s: float, dt: float) -> int:
-    """Samples in a horizon of ``horizon_s`` seconds (4 to :data:`MAX_STEPS`); ``ValueError`` saying why not."""
+    """Samples in a horizon of ``horizon_s`` seconds (4 to :data:`MAX_STEPS`); ``ValueError`` saying why not.
+
+    Parameters
+    ----------
+    horizon_s : float
+        The horizon [s], finite and positive.
+    dt : float
+        The sample time [s].
+
+    Returns
+    -------
+    int
+        ``round(horizon_s / dt)``.
+    """
     h = horizon_s
     number = isinstance(h, int | float | np.integer | np.floating) and not isinstance(h, bool)
     if not (number and math.isfinite(h) and h > 0):
@@ -178,20 +265,57 @@ def horizon_steps(horizon_s: float, dt: float) -> int:
 
 
 def loop_steps(loop: Loop, horizon_s: float | None) -> int:
-    """Samples of ``horizon_s`` seconds (the scenario's horizon when None) at the loop's sample time."""
+    """Samples of ``horizon_s`` seconds (the scenario's horizon when None) at the loop's sample time.
+
+    Parameters
+    ----------
+    loop : Loop
+        The loop, for its scenario and sample time.
+    horizon_s : float or None
+        Simulated time per run [s] (None: the scenario's horizon).
+
+    Returns
+    -------
+    int
+        Steps per run (:func:`horizon_steps`).
+    """
     return horizon_steps(loop.scenario.horizon_s if horizon_s is None else horizon_s, loop.dt)
 
 
 def check_index(value: int, what: str) -> int:
     """``value`` as an int if it is an integer in [0, 2^63) (a seed, a run index), else a one-line ``ValueError``
-    naming ``what``."""
+    naming ``what``.
+
+    Parameters
+    ----------
+    value : int
+        The value to check.
+    what : str
+        Its name in the error message.
+
+    Returns
+    -------
+    int
+        ``value`` as a Python int.
+    """
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0 or value >= 2**63:
         raise ValueError(f"{what} must be an integer in [0, 2^63), got {value!r}")
     return int(value)
 
 
 def check_seed(seed: int) -> int:
-    """:func:`check_index` for a study seed."""
+    """:func:`check_index` for a study seed.
+
+    Parameters
+    ----------
+    seed : int
+        The seed to check.
+
+    Returns
+    -------
+    int
+        ``seed`` as a Python int.
+    """
     return check_index(seed, "seed")
 
 
@@ -199,7 +323,13 @@ def check_seed(seed: int) -> int:
 
 
 def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (Linux ``MemAvailable``; physical memory elsewhere)."""
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``; physical memory elsewhere).
+
+    Returns
+    -------
+    int or None
+        The bytes, or None where neither can be read.
+    """
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -214,7 +344,18 @@ def available_memory() -> int | None:
 
 
 def format_bytes(n: float) -> str:
-    """``n`` bytes as ``'7.28 TiB'``."""
+    """``n`` bytes as ``'7.28 TiB'``.
+
+    Parameters
+    ----------
+    n : float
+        A size [B].
+
+    Returns
+    -------
+    str
+        Three significant digits and a binary unit (whole bytes below 1 KiB).
+    """
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if abs(n) < 1024 or unit == "PiB":
             return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
@@ -224,22 +365,68 @@ def format_bytes(n: float) -> str:
 
 def study_memory(runs: int) -> int:
     """Peak bytes of :func:`run_study` for ``runs`` runs: the metrics array, the per-run rows and the summary's
-    sorted copies (about 28 float64 per run)."""
+    sorted copies (about 28 float64 per run).
+
+    Parameters
+    ----------
+    runs : int
+        Runs of the study.
+
+    Returns
+    -------
+    int
+        The bytes.
+    """
     return int(runs) * 8 * (2 * len(METRICS) + 8)
 
 
 def profile_memory(n_steps: int) -> int:
-    """Bytes of a run's request and load torque sampled over ``n_steps`` steps (held once per batch)."""
+    """Bytes of a run's request and load torque sampled over ``n_steps`` steps (held once per batch).
+
+    Parameters
+    ----------
+    n_steps : int
+        Steps of a run.
+
+    Returns
+    -------
+    int
+        The bytes.
+    """
     return (2 * int(n_steps) + 1) * 8
 
 
 def trajectory_memory(n_steps: int, copies: int = 1) -> int:
-    """Bytes of a recorded trajectory of ``n_steps`` steps (``copies`` of it, e.g. 2 when a writer copies it)."""
+    """Bytes of a recorded trajectory of ``n_steps`` steps (``copies`` of it, e.g. 2 when a writer copies it).
+
+    Parameters
+    ----------
+    n_steps : int
+        Steps of the run.
+    copies : int
+        Copies of the trajectory held at once.
+
+    Returns
+    -------
+    int
+        The bytes.
+    """
     return (int(n_steps) + 1) * len(TRAJECTORY) * 8 * int(copies)
 
 
 def offline_memory(n_rows: int) -> int:
-    """Bytes of :func:`estimate_offline` over ``n_rows`` samples: inputs, means, covariances, NIS."""
+    """Bytes of :func:`estimate_offline` over ``n_rows`` samples: inputs, means, covariances, NIS.
+
+    Parameters
+    ----------
+    n_rows : int
+        Samples of the recording.
+
+    Returns
+    -------
+    int
+        The bytes.
+    """
     return int(n_rows) * 8 * (2 + 2 + 4 + 16 + 1)
 
 
@@ -247,6 +434,15 @@ def check_memory(need: int, what: str, fix: str) -> None:
     """Refuse work that would need more memory than is available: ``ValueError`` with the figures and ``fix``.
 
     ``what`` says what needs it (``"--runs 99999999999"``), ``fix`` the option to change.
+
+    Parameters
+    ----------
+    need : int
+        The bytes the work needs.
+    what : str
+        What needs them, as the user asked for it.
+    fix : str
+        What to change, appended to the message.
     """
     have = available_memory()
     if have is not None and need > have:
@@ -256,14 +452,49 @@ def check_memory(need: int, what: str, fix: str) -> None:
 
 
 def diverged_at(xh: np.ndarray, Ph: np.ndarray) -> int | None:
-    """The first row whose belief (mean or covariance) is not finite, or None: where a filter diverged."""
+    """The first row whose belief (mean or covariance) is not finite, or None: where a filter diverged.
+
+    Parameters
+    ----------
+    xh : ndarray
+        (N, 4) the means.
+    Ph : ndarray
+        (N, 4, 4) the covariances.
+
+    Returns
+    -------
+    int or None
+        The row's index, or None where every row is finite.
+    """
     bad = ~(np.isfinite(xh).all(axis=1) & np.isfinite(Ph.reshape(Ph.shape[0], -1)).all(axis=1))
     return int(np.argmax(bad)) if bad.any() else None
 
 
 @dataclass
 class StudyResult:
-    """A Monte Carlo study: a row per run (``per_run``) and the aggregates (``summary``)."""
+    """A Monte Carlo study: a row per run (``per_run``) and the aggregates (``summary``).
+
+    Attributes
+    ----------
+    scenario, estimator, controller, plant : str
+        The names of what ran.
+    runs : int
+        Runs in the study.
+    horizon_s : float
+        Simulated time per run [s], a whole number of samples.
+    seed : int
+        The study's seed.
+    q : float
+        The loss weight of the input energy [(rad/s)^2/V^2].
+    per_run : dict of str to ndarray
+        Each per-run column (:mod:`pmsm.loop.columns`), (runs,).
+    summary : dict of str to object
+        The aggregates over the runs.
+    wall_s : float
+        Wall time of the runs, compilation excluded [s].
+    steps_per_s : float
+        Simulated steps per second of wall time [1/s] (NaN where no time was measured).
+    """
 
     scenario: str
     estimator: str
@@ -279,7 +510,13 @@ class StudyResult:
     steps_per_s: float
 
     def record(self) -> dict[str, object]:
-        """The flat record ``pmsm compare --json`` prints."""
+        """The flat record ``pmsm compare --json`` prints.
+
+        Returns
+        -------
+        dict of str to object
+            The names, the size of the study, the summary and the timings.
+        """
         rec: dict[str, object] = {
             "scenario": self.scenario, "controller": self.controller, "estimator": self.estimator,
             "plant": self.plant, "runs": self.runs, "horizon_s": self.horizon_s, "seed": self.seed,
@@ -318,6 +555,48 @@ def run_study(
     Each thread advances ``block_size`` runs together (:mod:`pmsm.loop.blocks`; 1: one run after another; None:
     blocks of :data:`pmsm.loop.engine.BLOCK` where the loop's estimator or controller has a block form). Results
     do not depend on ``chunk_size``, ``threads`` or ``block_size``.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        The scenario, by name or as a record (:mod:`pmsm.truth.scenarios`).
+    estimator : str or Estimator
+        The estimator, by registry name or as a plug-in.
+    controller : str or Controller
+        The controller, by registry name or as a plug-in.
+    plant : str, Plant or None
+        The truth's motor model (None: the scenario's).
+    runs : int
+        Runs of the study, >= 1.
+    horizon_s : float or None
+        Simulated time per run [s] (None: the scenario's horizon).
+    seed : int
+        The study's seed; run ``r``'s noise depends only on ``(seed, r)``.
+    q : float
+        The loss weight of the input energy, ``L = J_omega + q J_u`` [(rad/s)^2/V^2].
+    config : DriveConfig or None
+        The nominal drive (None: the defaults).
+    controller_options : dict or None
+        Keyword options of the controller's ``make_params`` (``--copt``).
+    estimator_options : dict or None
+        Keyword options of the estimator's ``make_params`` (``--eopt``).
+    first_run : int
+        Index of the first run, so that a study can be continued.
+    chunk_size : int
+        Runs between two calls of ``progress`` and ``sink``.
+    threads : int or None
+        Threads per chunk (None: numba's thread count).
+    progress : callable or None
+        ``progress(done, runs)``, after each chunk.
+    sink : callable or None
+        ``sink(rows)``, each chunk's per-run rows.
+    block_size : int or None
+        Runs advanced together, 1 to 4096 (None: the loop's preference).
+
+    Returns
+    -------
+    StudyResult
+        The per-run rows and the summary.
     """
     if not isinstance(runs, int | np.integer) or runs < 1:
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
@@ -367,7 +646,17 @@ def run_study(
 
 @dataclass
 class Trajectory:
-    """One closed-loop run: ``data[name]`` for each column of :data:`pmsm.loop.engine.TRAJECTORY`."""
+    """One closed-loop run: ``data[name]`` for each column of :data:`pmsm.loop.engine.TRAJECTORY`.
+
+    Attributes
+    ----------
+    data : dict of str to ndarray
+        Each column, (N + 1,) samples (the last row's input NaN: no input follows it).
+    metrics : dict of str to float
+        The run's per-run metrics (:mod:`pmsm.loop.columns`).
+    columns : tuple of str
+        The columns' order, for :meth:`array`.
+    """
 
     data: dict[str, np.ndarray]
     metrics: dict[str, float]
@@ -379,6 +668,13 @@ class Trajectory:
         return self.data["omega_bar"]
 
     def array(self) -> np.ndarray:
+        """The trajectory as one array.
+
+        Returns
+        -------
+        ndarray
+            (N + 1, len(columns)), the columns in ``columns``' order.
+        """
         return np.column_stack([self.data[c] for c in self.columns])
 
 
@@ -396,7 +692,38 @@ def simulate(
     controller_options: dict | None = None,
     estimator_options: dict | None = None,
 ) -> Trajectory:
-    """Run and record run ``run`` of the study with ``seed`` (the same noise as in :func:`run_study`)."""
+    """Run and record run ``run`` of the study with ``seed`` (the same noise as in :func:`run_study`).
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        The scenario, by name or as a record (:mod:`pmsm.truth.scenarios`).
+    estimator : str or Estimator
+        The estimator, by registry name or as a plug-in.
+    controller : str or Controller
+        The controller, by registry name or as a plug-in.
+    plant : str, Plant or None
+        The truth's motor model (None: the scenario's).
+    horizon_s : float or None
+        Simulated time per run [s] (None: the scenario's horizon).
+    seed : int
+        The study's seed.
+    run : int
+        The run's index in that study.
+    q : float
+        The loss weight of the input energy, ``L = J_omega + q J_u`` [(rad/s)^2/V^2].
+    config : DriveConfig or None
+        The nominal drive (None: the defaults).
+    controller_options : dict or None
+        Keyword options of the controller's ``make_params`` (``--copt``).
+    estimator_options : dict or None
+        Keyword options of the estimator's ``make_params`` (``--eopt``).
+
+    Returns
+    -------
+    Trajectory
+        Every sample of the run, and its metrics.
+    """
     seed = check_seed(seed)
     run = check_index(run, "run")
     loop = prepare_loop(scenario, estimator, controller, plant, config, controller_options, estimator_options)
@@ -429,6 +756,36 @@ def estimate_offline(
     (N, 4), covariances (N, 4, 4) and NIS (N,; NaN at k = 0), and with ``return_aux`` the estimator's
     AUX outputs (N, len(AUX); :data:`pmsm.plugins.contracts.AUX`). A particle filter draws from the stream of run 0
     of ``seed``.
+
+    Parameters
+    ----------
+    y : ndarray
+        (N, 2) the measured currents [A], N >= 2.
+    u : ndarray
+        (N, 2) the voltages [V].
+    estimator : str or Estimator
+        The estimator, by registry name or as a plug-in.
+    scenario : str or Scenario
+        Whose prior ``x0, P0`` the filter starts from.
+    config : DriveConfig or None
+        The nominal drive (None: the defaults).
+    estimator_options : dict or None
+        Keyword options of the estimator's ``make_params`` (``--eopt``).
+    seed : int
+        The seed whose run 0 stream a particle filter draws from.
+    return_aux : bool
+        Whether to return the AUX outputs too.
+
+    Returns
+    -------
+    xh : ndarray
+        (N, 4) the means.
+    Ph : ndarray
+        (N, 4, 4) the covariances.
+    nis : ndarray
+        (N,) the NIS, NaN at k = 0.
+    aux : ndarray
+        (N, len(AUX)), only with ``return_aux``.
     """
     est = _pick(ESTIMATORS, estimator)
     sc = get_scenario(scenario)
