@@ -36,7 +36,6 @@ TODO_MODULES = {
     "pmsm.gym",
     "pmsm.gym.core",
     "pmsm.gym.env",
-    "pmsm.gym.kernels",
     "pmsm.gym.vector",
     "pmsm.plugins.contracts",
 }

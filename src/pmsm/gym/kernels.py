@@ -35,7 +35,29 @@ TERM, TRUNC, END, RESET = 0, 1, 2, 3
 
 
 class EnvState(NamedTuple):
-    """The runs' state, in blocks (``nb`` blocks of ``B`` runs)."""
+    """The runs' state, in blocks (``nb`` blocks of ``B`` runs).
+
+    Attributes
+    ----------
+    X : ndarray
+        (nb, 4, B) the truth ``[i_alpha, i_beta, omega, theta]``.
+    Y : ndarray
+        (nb, 2, B) the last reading [A].
+    XH : ndarray
+        (nb, 4, B) the belief's mean.
+    PH : ndarray
+        (nb, 4, 4, B) the belief's covariance.
+    TS : ndarray
+        (nb, n_state, B) the truth stages' state.
+    ACC : ndarray
+        (nb, len(ACC), B) the metric accumulators (:data:`pmsm.loop.step.ACC`).
+    CS : ndarray
+        (nb, 2, B) cosine and sine of the last observation's angle, the frame of the next d-q action.
+    ST : ndarray
+        (nb, B) uint64, the plant streams.
+    I : ndarray
+        (nb B, NI) int64 per run: steps done, run, status, seed, stride.
+    """
 
     X: np.ndarray  # (nb, 4, B) truth
     Y: np.ndarray  # (nb, 2, B) the last reading
@@ -209,7 +231,24 @@ def compile_env(bp: BlockParts):
 
 def scratch(bp: BlockParts, pp: tuple, B: int, dim: int) -> tuple:
     """One thread's scratch for blocks of ``B`` runs and observations of ``dim`` values (``step``'s ``scr``; the
-    last entry is the plant's block scratch for the plant parameters ``pp``)."""
+    last entry is the plant's block scratch for the plant parameters ``pp``).
+
+    Parameters
+    ----------
+    bp : BlockParts
+        The loop's block pieces.
+    pp : tuple
+        The plant's parameters.
+    B : int
+        Runs per block.
+    dim : int
+        Values per observation.
+
+    Returns
+    -------
+    tuple
+        The scratch arrays, in the order ``step`` takes them (one tuple per thread: threads share none).
+    """
     return (np.empty(bp.n_noise), np.empty((bp.n_noise, B)), np.empty((4, B)), np.zeros((2, B)), np.zeros((2, B)),
             np.zeros((2, B)), np.empty(B), np.empty((4, B)), np.empty((4, 4)), np.empty(4), np.empty(B),
             np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.bool_),
