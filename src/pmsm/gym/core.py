@@ -27,7 +27,20 @@ _MAX_PREVIEW = 10_000
 def entry_point(dispatcher, args: tuple):
     """``dispatcher``'s compiled code for ``args``' types, called without numba's type dispatch (which costs more
     than a step of the loop: about 10 us for the loop's parameters); the dispatcher itself where numba keeps no
-    entry point. Only for arguments of exactly these types (the environments' own arrays)."""
+    entry point. Only for arguments of exactly these types (the environments' own arrays).
+
+    Parameters
+    ----------
+    dispatcher : numba dispatcher
+        A compiled kernel, already called once with ``args`` (so that the overload exists).
+    args : tuple
+        The arguments whose types select the overload.
+
+    Returns
+    -------
+    callable
+        The overload's entry point, or ``dispatcher``.
+    """
     from numba import typeof
 
     try:
@@ -42,6 +55,22 @@ def check_choice(value: object, name: str, choices: tuple) -> None:
 
 
 def check_int(value: object, name: str, lo: int, hi: int) -> int:
+    """``value`` as an int if it is an integer in ``[lo, hi]``, else a one-line ``ValueError`` naming ``name``.
+
+    Parameters
+    ----------
+    value : object
+        The argument to check (a bool is refused: it is not meant as a count).
+    name : str
+        The argument's name in the message.
+    lo, hi : int
+        The bounds, both allowed.
+
+    Returns
+    -------
+    int
+        ``value`` as a Python int.
+    """
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
         raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
     return int(value)
@@ -55,7 +84,40 @@ def check_number(value: object, name: str, positive: bool) -> float:
 
 
 class Core:
-    """The arrays and compiled kernels behind both environments: ``n`` runs of one closed loop."""
+    """The arrays and compiled kernels behind both environments: ``n`` runs of one closed loop.
+
+    The arguments are checked here, once for both environments; their meaning is that of
+    :class:`pmsm.gym.env.PMSMEnv`'s.
+
+    Parameters
+    ----------
+    n : int
+        Runs held (1 for :class:`pmsm.gym.env.PMSMEnv`); the last block is padded with runs nobody observes.
+    scenario : str or Scenario
+        The scenario, by name or file, or as a record.
+    estimator : str
+        The estimator whose belief is observed.
+    plant : str or None
+        The truth's plant (None: the scenario's).
+    config : DriveConfig or None
+        The nominal drive (None: the default drive).
+    estimator_options : dict or None
+        The estimator's options (as ``--eopt``).
+    horizon_s : float or None
+        Episode length [s] (None: the scenario's horizon).
+    q : float
+        Weight of the input energy in the reward [(rad/s)^2/V^2], >= 0.
+    observe : str
+        ``"belief"`` or ``"true"`` (:data:`pmsm.gym.observations.OBSERVE`).
+    preview : int
+        Samples of the request ahead in the observation, 0 to 10 000.
+    action_scale : float or None
+        The voltage of an action of 1 [V] (None: the drive's ``u_max``).
+    mode : int
+        At an episode's end: 0 reset at the next step, 1 reset in the same step, 2 no reset.
+    threads : int
+        Threads that step the blocks, 1 to 256.
+    """
 
     def __init__(
         self,
@@ -121,11 +183,29 @@ class Core:
         self._pool: ThreadPoolExecutor | None = None
 
     def states(self) -> np.ndarray:
-        """The runs' true states (n, 4), a copy."""
+        """The runs' true states (n, 4), a copy.
+
+        Returns
+        -------
+        ndarray
+            (n, 4) ``[i_alpha, i_beta, omega, theta]`` per run.
+        """
         return self.X.transpose(0, 2, 1).reshape(-1, 4)[: self.OBS.shape[0]].copy()
 
     def start(self, seeds: np.ndarray, runs: np.ndarray, strides: np.ndarray, mask: np.ndarray | None) -> None:
-        """(Re)start the runs where ``mask`` (all: None) at ``runs`` of ``seeds``; their observations in ``OBS``."""
+        """(Re)start the runs where ``mask`` (all: None) at ``runs`` of ``seeds``; their observations in ``OBS``.
+
+        Parameters
+        ----------
+        seeds : ndarray
+            (n,) int64, each environment's study seed.
+        runs : ndarray
+            (n,) int64, the run of that study each starts.
+        strides : ndarray
+            (n,) int64, how far the run index moves at an auto-reset.
+        mask : ndarray or None
+            (n,) bool, the environments to restart (None: all).
+        """
         n = self.OBS.shape[0]
         sel = np.ones(n, dtype=np.bool_) if mask is None else mask
         I = self.I[:n]
@@ -140,6 +220,16 @@ class Core:
         self._reset_some(self.P, self.S, self.W, m, self._scr[0], self.OBS)
 
     def step(self, action: Any) -> None:
+        """Every run one sample on with ``action``; observations, rewards and flags in ``OBS``, ``R``, ``FL``.
+
+        One thread calls the kernel's entry point directly (numba's dispatch costs more than a step); more threads
+        split the blocks, after the checks the single kernel would make.
+
+        Parameters
+        ----------
+        action : array_like
+            (2,) for one run, else (n, 2): ``u_d, u_q`` in units of ``action_scale``; must be finite.
+        """
         n = self.OBS.shape[0]
         if type(action) is not np.ndarray or action.shape != self._action_shape:
             action = np.asarray(action, dtype=np.float64)
@@ -177,6 +267,7 @@ class Core:
             f.result()
 
     def close(self) -> None:
+        """Shut the thread pool down (a later step starts another)."""
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
@@ -192,10 +283,34 @@ class Core:
         raise ValueError(f"{which} has ended (autoreset is disabled); call reset() before stepping it")
 
     def metrics(self, i: int) -> dict[str, float]:
+        """The metrics of run ``i``'s last finished episode, with its loss.
+
+        Parameters
+        ----------
+        i : int
+            The environment's index.
+
+        Returns
+        -------
+        dict of str to float
+            Each of :data:`pmsm.loop.step.METRICS`, and ``loss = speed_loss + q input_energy``.
+        """
         m = {name: float(self.MET[i, j]) for j, name in enumerate(METRICS)}
         m["loss"] = m["speed_loss"] + self.q * m["input_energy"]
         return m
 
 
 def study_seed(env_rng: np.random.Generator) -> int:
+    """A study seed drawn from the environment's generator, for a reset given no seed.
+
+    Parameters
+    ----------
+    env_rng : numpy.random.Generator
+        The environment's ``np_random``.
+
+    Returns
+    -------
+    int
+        A seed in ``[0, 2^63 - 1)``.
+    """
     return int(env_rng.integers(0, 2**63 - 1))
