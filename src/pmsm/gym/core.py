@@ -108,7 +108,7 @@ class Core:
     q : float
         Weight of the input energy in the reward [(rad/s)^2/V^2], >= 0.
     observe : str
-        ``"belief"`` or ``"true"`` (:data:`pmsm.gym.observations.OBSERVE`).
+        ``"belief"`` or ``"true"`` (:data:`pmsm.controllers.observation.OBSERVE`).
     preview : int
         Samples of the request ahead in the observation, 0 to 10 000.
     action_scale : float or None
