@@ -84,6 +84,14 @@ class PMSMEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode: run 0 of the study with ``seed`` (``options={"run": r}``: run ``r``), else the next run.
 
+        Parameters
+        ----------
+        seed : int or None
+            The study's seed, in [0, 2^63); None: the current study's (the first time, one drawn from
+            ``np_random``).
+        options : dict or None
+            ``{"run": r}`` to start run ``r``; no other key.
+
         Returns
         -------
         observation, info
@@ -110,6 +118,11 @@ class PMSMEnv(gymnasium.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Apply ``action`` (u_d, u_q in units of ``action_scale``, clipped to [-1, 1]) for one sample.
+
+        Parameters
+        ----------
+        action : array_like
+            (2,) ``u_d, u_q`` in the frame of the last observation's angle, in units of ``action_scale``.
 
         Returns
         -------

@@ -92,6 +92,13 @@ class PMSMVectorEnv(VectorEnv):
         sub-environment ``i``; None: each sub-environment's next run (the first time, of a random seed).
         ``options={"run": runs}`` (N,): these runs instead (e.g. the same runs for every candidate of a search).
 
+        Parameters
+        ----------
+        seed : int, list of int or None
+            One study's seed, one seed per sub-environment, or None (above).
+        options : dict or None
+            ``"reset_mask"`` (N,) bool and ``"run"`` (N,) int, both optional.
+
         Returns
         -------
         observations, infos
@@ -145,6 +152,11 @@ class PMSMVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Step every sub-environment with ``actions`` (N, 2).
 
+        Parameters
+        ----------
+        actions : array_like
+            (N, 2) ``u_d, u_q`` per sub-environment, in units of ``action_scale``.
+
         Returns
         -------
         observations, rewards, terminations, truncations, infos
@@ -185,5 +197,11 @@ class PMSMVectorEnv(VectorEnv):
         return c.OBS.copy(), c.R.copy(), FL[:, TERM].copy(), FL[:, TRUNC].copy(), infos
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Stop the stepping threads (where ``threads > 1``)."""
+        """Stop the stepping threads (where ``threads > 1``).
+
+        Parameters
+        ----------
+        **kwargs
+            What gymnasium's ``close`` passes on (unused).
+        """
         self._core.close()
