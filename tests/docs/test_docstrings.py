@@ -34,7 +34,6 @@ import pmsm
 # stages, the gym). Remove a module from this list once it passes; the list should shrink to zero.
 TODO_MODULES = {
     "pmsm.gym",
-    "pmsm.gym.vector",
     "pmsm.plugins.contracts",
 }
 
