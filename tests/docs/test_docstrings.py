@@ -33,7 +33,6 @@ import pmsm
 # Modules still to be documented; they are being rewritten in other branches (the loop's records, the truth
 # stages, the gym). Remove a module from this list once it passes; the list should shrink to zero.
 TODO_MODULES = {
-    "pmsm.gym",
     "pmsm.plugins.contracts",
 }
 
