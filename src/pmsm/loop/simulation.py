@@ -651,7 +651,7 @@ class Trajectory:
     Attributes
     ----------
     data : dict of str to ndarray
-        Each column, (N + 1,) samples (the last row's input NaN: no input follows it).
+        Each column, (N + 1,) samples (the last row's input and load NaN: no step follows it).
     metrics : dict of str to float
         The run's per-run metrics (:mod:`pmsm.loop.columns`).
     columns : tuple of str

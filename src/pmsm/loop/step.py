@@ -301,8 +301,8 @@ def finish(acc, out, t, diverged, tail_start, lock_min, dt) -> None:
         Whether step ``t`` turned a value non-finite (its sums are then left out).
     tail_start : int
         The first step of the horizon's last quarter.
-    lock_min : float
-        Steps an angle error above :data:`LOCK_ANGLE` must last to count as lost lock [-].
+    lock_min : int
+        Steps an angle error above :data:`LOCK_ANGLE` must last to count as lost lock.
     dt : float
         Sampling period [s].
     """
