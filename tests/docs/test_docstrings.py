@@ -30,11 +30,8 @@ from numpydoc.docscrape import ClassDoc, FunctionDoc
 
 import pmsm
 
-# Modules still to be documented; they are being rewritten in other branches (the loop's records, the truth
-# stages, the gym). Remove a module from this list once it passes; the list should shrink to zero.
-TODO_MODULES = {
-    "pmsm.plugins.contracts",
-}
+# Modules still to be documented (none now): a module may stand here only while it is being rewritten.
+TODO_MODULES: set[str] = set()
 
 # Not walked at all: running the CLI is all that importing it does.
 NOT_MODULES = {"pmsm.__main__"}

@@ -62,7 +62,7 @@ from typing import Any
 
 from pmsm.numerics.jit import kernel
 
-__all__ = ["AUX", "STAGE_KINDS", "Controller", "Estimator", "Plant", "Stage", "no_aux"]
+__all__ = ["AUX", "STAGE_KINDS", "Controller", "Estimator", "Plant", "Stage", "no_aux", "one_float"]
 
 #: What an estimator may publish beside its belief (recorded in trajectories; NaN where it has none):
 #: the load torque estimate and its variance (load-aware filters), and the posterior mass near the
@@ -162,6 +162,22 @@ class Estimator:
     block_step: Any = None
 
 
+def one_float(params: tuple) -> int:
+    """The default :attr:`Controller.work_size`: one float of per-run state, for controllers that keep none.
+
+    Parameters
+    ----------
+    params : tuple
+        The controller's parameters (unused).
+
+    Returns
+    -------
+    int
+        1.
+    """
+    return 1
+
+
 @dataclass(frozen=True)
 class Controller:
     """A controller plug-in: the input ``u_t`` from the belief and the speed request (module docstring).
@@ -191,7 +207,7 @@ class Controller:
     init: Any
     step: Any
     make_params: Callable[..., tuple]  # (config, **options) -> params; raises ValueError on bad options
-    work_size: Callable[[tuple], int] = lambda params: 1
+    work_size: Callable[[tuple], int] = one_float
     options: tuple[str, ...] = ()
     block_init: Any = None  # the block forms of init and step (None: per-run path only)
     block_step: Any = None
