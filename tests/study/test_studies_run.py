@@ -6,7 +6,8 @@ Reduced size: the first two runs of every cell. The robustness study's grid also
 here: its 5 estimators x 3 controllers on four kinds of truth are 60 closed loops to compile, about 20 min of
 one core, while its PI cells (65, on the same truths and estimators) exercise the same study, store and report
 path. The standstill studies drop theirs for the same reason (their load-aware LQ loops are compiled nowhere
-else in the suite)."""
+else in the suite), and the load-jump study runs two of its eight scenarios (its 48 cells would compile and
+replay 30 loops, for the same path)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 FIRST_RUNS = 2
 #: Study files whose LQ cells are left out here (module docstring).
 PI_ONLY = ("robustness", "standstill", "standstill_gsf_imm")
+#: Study files run here on two of their scenarios (module docstring).
+TWO_SCENARIOS = {"load_jump": '["seed-ptheta-10", "load-step"]'}
 
 
 def _pmsm(*args: str) -> subprocess.CompletedProcess:
@@ -37,6 +40,11 @@ def test_every_study_file_runs_and_its_report_replays(tmp_path, path):
     if path.stem in PI_ONLY:  # module docstring
         text = re.sub(r"(?m)^controllers = \[.*\]$", 'controllers = ["pi"]', path.read_text())
         assert 'controllers = ["pi"]' in text
+        path = tmp_path / path.name
+        path.write_text(text)
+    if path.stem in TWO_SCENARIOS:
+        text = re.sub(r"(?ms)^scenarios = \[.*?\]$", "scenarios = " + TWO_SCENARIOS[path.stem], path.read_text())
+        assert TWO_SCENARIOS[path.stem] in text
         path = tmp_path / path.name
         path.write_text(text)
     _pmsm("study", "run", str(path), "--out", str(out), "--first-runs", str(FIRST_RUNS))
