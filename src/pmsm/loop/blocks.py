@@ -35,7 +35,19 @@ from typing import NamedTuple
 import numpy as np
 from numba.typed import List
 
-from pmsm.loop.step import ACC, LOCK_MIN_S, LOCK_START_S, drive, finish, load_acc, loop_parts, stage_key, store_acc
+from pmsm.loop.step import (
+    ACC,
+    J_U,
+    LOCK_MIN_S,
+    LOCK_START_S,
+    drive,
+    finish,
+    input_energy,
+    load_acc,
+    loop_parts,
+    stage_key,
+    store_acc,
+)
 from pmsm.model.transforms import wrap_angle
 from pmsm.numerics.jit import inline_kernel, kernel
 from pmsm.numerics.rng import ESTIMATOR, PLANT, new_stream, normals
@@ -317,7 +329,7 @@ _BLOCK_PARTS: dict[tuple, BlockParts] = {}
 def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
     parts = loop_parts(pl, es, actuator, sensor)
     draw, act, sen = parts.draw, parts.act, parts.sen
-    diverging, count_input, accumulate = parts.diverging, parts.count_input, parts.accumulate
+    diverging, accumulate = parts.diverging, parts.accumulate
     n_noise = parts.n_noise
     native_p = pl.block_step is not None
     lane_plant = _lane_plant(pl.step)
@@ -341,7 +353,7 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
         streams = np.empty(B, dtype=np.uint64)
         for b in range(B):
             st[0] = new_stream(seed, runs[b], PLANT)[0]
-            draw(tp, TS[:, b], x0, F0, st, z, X[:, b], Y[:, b])
+            draw(tp, TS, b, x0, F0, st, z, X[:, b], Y[:, b])
             ST[b] = st[0]
             streams[b] = new_stream(seed, runs[b], ESTIMATOR)[0]
         return est_init(ep, x0, P0, Y, XH, PH, streams)
@@ -349,7 +361,7 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
     @kernel
     def restart(tp, ep, x0, P0, F0, seed, run, b, z, X, Y, TS, XH, PH, ST, ew):
         st = new_stream(seed, run, PLANT)
-        draw(tp, TS[:, b], x0, F0, st, z, X[:, b], Y[:, b])
+        draw(tp, TS, b, x0, F0, st, z, X[:, b], Y[:, b])
         ST[b] = st[0]
         est_lane_init(ep, x0, P0, Y, XH, PH, ew, b, new_stream(seed, run, ESTIMATOR))
 
@@ -359,7 +371,7 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
         for b in range(U.shape[1]):
             U[0, b], U[1, b], UE[0, b], UE[1, b] = drive(ap, U[0, b], U[1, b], Y[0, b], Y[1, b])
             if go[b]:
-                store_acc(ACC, b, count_input(load_acc(ACC, b), U[0, b], U[1, b]))
+                ACC[J_U, b] += input_energy(U[0, b], U[1, b])
 
     @inline_kernel
     def advance(pp, tp, ap, ep, ew, pw, ST, z, Z, X, Xn, Y, U, UE, UA, TS, XH, PH, NIS, LOADS, same):
@@ -372,7 +384,7 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
             for i in range(n_noise):
                 Z[i, b] = z[i]
         for b in range(B):
-            UA[0, b], UA[1, b] = act(tp.actuator, TS[:, b], U[0, b], U[1, b], X[0, b], X[1, b])
+            UA[0, b], UA[1, b] = act(tp.actuator, TS, b, U[0, b], U[1, b], X[0, b], X[1, b])
         if native_p:  # a compile-time constant: the other branch is pruned
             if same:
                 plant_block(pp, X, UA, LOADS[0], Z, Xn, pw[0])
@@ -385,7 +397,7 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
             X[1, b] = Xn[1, b]
             X[2, b] = Xn[2, b]
             X[3, b] = wrap_angle(Xn[3, b])
-            Y[0, b], Y[1, b] = sen(tp.sensor, TS[:, b], X[0, b], X[1, b], Z[4, b], Z[5, b])
+            Y[0, b], Y[1, b] = sen(tp.sensor, TS, b, X[0, b], X[1, b], Z[4, b], Z[5, b])
         est_step(ep, XH, PH, ew, UE, Y, NIS)
 
     @inline_kernel
@@ -394,15 +406,14 @@ def _compile_block_parts(pl, es, actuator, sensor) -> BlockParts:
         for b in range(X.shape[1]):
             if not go[b]:
                 continue
-            x, xh, Ph = X[:, b], XH[:, b], PH[:, :, b]
-            if diverging(x, xh, Ph, U[:, b]):
+            if diverging(X, XH, PH, U, b):
                 bad[b] = True
                 n_bad += 1
                 continue
             bad[b] = False
             t = T[b]
             acc = load_acc(ACC, b)
-            acc = accumulate(acc, x, xh, Ph, E[:, b], L, wv, NIS[b], ref[t], t, tail_start, lock_start, lock_min)
+            acc = accumulate(acc, X, XH, PH, E, L, wv, NIS[b], ref[t], t, tail_start, lock_start, lock_min, b)
             store_acc(ACC, b, acc)
         return n_bad
 
@@ -420,7 +431,7 @@ def compile_blocks(spec):
     Returns
     -------
     run_blocks
-        ``run_blocks(*args, runs, cw_size, block, out)`` (``args``: :class:`pmsm.loop.engine.LoopArgs`) runs ``runs`` in
+        ``run_blocks(la, runs, cw_size, block, out)`` (``la``: :class:`pmsm.loop.engine.LoopArgs`) runs ``runs`` in
         consecutive blocks of ``block`` runs and writes each run's metrics row into ``out``, as the per-run
         ``run_batch`` does. Releases the GIL.
     """
@@ -432,7 +443,8 @@ def compile_blocks(spec):
     ctrl_init, ctrl_step = (ct.block_init, ct.block_step) if native_c else _lane_controller(ct.init, ct.step)
 
     @kernel(nogil=True)
-    def run_block(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
+    def run_block(la, runs, cw_size, out):
+        pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed = la
         B = runs.shape[0]
         co = ap.co
         z = np.empty(n_noise)
@@ -483,10 +495,10 @@ def compile_blocks(spec):
             finish(load_acc(ACC, b), out[b], steps[b], not alive[b], tail_start, lock_min, co.dt)
 
     @kernel(nogil=True)
-    def run_blocks(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, block, out):
+    def run_blocks(la, runs, cw_size, block, out):
         n = runs.shape[0]
         for lo in range(0, n, block):
             hi = min(lo + block, n)
-            run_block(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[lo:hi], cw_size, out[lo:hi])
+            run_block(la, runs[lo:hi], cw_size, out[lo:hi])
 
     return run_blocks

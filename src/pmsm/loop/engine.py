@@ -113,7 +113,8 @@ class LoopSpec(NamedTuple):
 
 
 class LoopArgs(NamedTuple):
-    """The arguments every compiled loop takes first, in this order (:meth:`pmsm.loop.simulation.Loop.args`).
+    """The arguments every compiled loop takes first, as one record (:meth:`pmsm.loop.simulation.Loop.args`): a
+    kernel unpacks it, so a new loop argument is one field here and one line in ``Loop.args``.
 
     Attributes
     ----------
@@ -158,25 +159,26 @@ class LoopArgs(NamedTuple):
 
 
 class Kernels(NamedTuple):
-    """A loop's compiled kernels; each takes the :class:`LoopArgs` first (``*args``), then what is shown.
+    """A loop's compiled kernels; each takes the :class:`LoopArgs` record ``la`` first (one argument, unpacked
+    inside the kernel), then what is shown.
 
     Attributes
     ----------
     run_one : callable
-        ``(*args, run, cw, out_metrics, traj, record)``: one run, its trajectory recorded where ``record``.
+        ``(la, run, cw, out_metrics, traj, record)``: one run, its trajectory recorded where ``record``.
     run_batch : callable
-        ``(*args, runs, cw_size, out_metrics)``: runs one after another, without the GIL.
+        ``(la, runs, cw_size, out_metrics)``: runs one after another, without the GIL.
     blocks : callable or None
-        ``() -> run_blocks(*args, runs, cw_size, block, out)``: the block kernel (:mod:`pmsm.loop.blocks`),
+        ``() -> run_blocks(la, runs, cw_size, block, out)``: the block kernel (:mod:`pmsm.loop.blocks`),
         compiled when first asked for.
     prefer_blocks : bool
         Whether :func:`run_parallel` runs in blocks by default (:func:`pmsm.loop.blocks.use_blocks`).
     """
 
-    run_one: object  # (*args, run, cw, out_metrics, traj, record)
-    run_batch: object  # (*args, runs, cw_size, out_metrics)
+    run_one: object  # (la, run, cw, out_metrics, traj, record)
+    run_batch: object  # (la, runs, cw_size, out_metrics)
     # the block kernel (pmsm.loop.blocks), compiled when first used:
-    blocks: object = None  # () -> run_blocks(*args, runs, cw_size, block, out)
+    blocks: object = None  # () -> run_blocks(la, runs, cw_size, block, out)
     prefer_blocks: bool = False  # whether run_parallel runs in blocks by default (pmsm.loop.blocks.use_blocks)
 
 
@@ -218,7 +220,8 @@ def _compile(spec: LoopSpec) -> Kernels:
     n_aux = len(AUX)
 
     @kernel
-    def run_one(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, run, cw, out, traj, record):
+    def run_one(la, run, cw, out, traj, record):
+        pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed = la
         st = new_stream(seed, run, PLANT)
         z = np.empty(n_z)
         x = np.empty(4)
@@ -227,16 +230,18 @@ def _compile(spec: LoopSpec) -> Kernels:
         u = np.zeros(2)
         ue = np.zeros(2)  # the voltage the estimator is told reaches the motor (pmsm.truth.inverter.compensate)
         ua = np.zeros(2)  # the voltage reaching the motor
-        ts = np.empty(n_ts)  # the truth stages' state (a delay's memory)
+        TS = np.empty((n_ts, 1))  # the truth stages' state (a delay's memory), lane 0 of a block's
         xh = np.empty(4)
         Ph = np.empty((4, 4))
-        err = np.empty(4)
+        # one run as lane 0 of a block (the metrics' pieces index lanes: pmsm.loop.step), viewed once per run
+        X, XH, PH, U = x.reshape((4, 1)), xh.reshape((4, 1)), Ph.reshape((4, 4, 1)), u.reshape((2, 1))
+        E = np.empty((4, 1))
         L = np.empty((4, 4))
         wv = np.empty(4)
         aux = np.full(n_aux, np.nan)
         acc = ACC_ZERO
         co = ap.co
-        ew = start(tp, ep, x0, P0, F0, st, new_stream(seed, run, ESTIMATOR), z, x, y, ts, xh, Ph)
+        ew = start(tp, ep, x0, P0, F0, st, new_stream(seed, run, ESTIMATOR), z, x, y, TS, xh, Ph)
         ctrl_init(cp, cw)
         tail_start = n_steps - n_steps // 4
         lock_start = round(LOCK_START_S / co.dt)
@@ -251,12 +256,12 @@ def _compile(spec: LoopSpec) -> Kernels:
                 est_aux(ep, ew, aux)
                 _record_row(traj, t, co.dt, x, xh, Ph, u, nis, y, ref[t], load[t], aux)
             acc = count_input(acc, u[0], u[1])
-            nis = advance(pp, tp, ap, ep, ew, st, z, x, x_next, y, u, ue, ua, ts, xh, Ph, load[t])
+            nis = advance(pp, tp, ap, ep, ew, st, z, x, x_next, y, u, ue, ua, TS, xh, Ph, load[t])
             t += 1
-            if diverging(x, xh, Ph, u):
+            if diverging(X, XH, PH, U, 0):
                 diverged = True
                 break
-            acc = accumulate(acc, x, xh, Ph, err, L, wv, nis, ref[t], t, tail_start, lock_start, lock_min)
+            acc = accumulate(acc, X, XH, PH, E, L, wv, nis, ref[t], t, tail_start, lock_start, lock_min, 0)
         if record:
             u[:] = math.nan
             est_aux(ep, ew, aux)
@@ -264,11 +269,11 @@ def _compile(spec: LoopSpec) -> Kernels:
         finish(acc, out, t, diverged, tail_start, lock_min, co.dt)
 
     @kernel(nogil=True)
-    def run_batch(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, out):
+    def run_batch(la, runs, cw_size, out):
         no_traj = np.empty((0, len(TRAJECTORY)))
         for k in range(runs.shape[0]):
             cw = np.zeros(cw_size)
-            run_one(pp, tp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[k], cw, out[k], no_traj, False)
+            run_one(la, runs[k], cw, out[k], no_traj, False)
 
     from pmsm.loop.blocks import compile_blocks, use_blocks  # pmsm.loop.blocks imports this module's constants
 
@@ -286,7 +291,7 @@ BLOCK = 32
 
 def run_parallel(
     k: Kernels,
-    args_before_runs: tuple,
+    la: LoopArgs,
     runs: np.ndarray,
     args_after_runs: tuple,
     out: np.ndarray,
@@ -304,8 +309,8 @@ def run_parallel(
     ----------
     k : Kernels
         The loop's kernels.
-    args_before_runs : tuple
-        The :class:`LoopArgs`, passed before the runs.
+    la : LoopArgs
+        The loop's arguments, passed before the runs.
     runs : ndarray
         (R,) int64, the run indices.
     args_after_runs : tuple
@@ -326,12 +331,12 @@ def run_parallel(
     else:
         fn, extra = k.run_batch, args_after_runs
     if threads <= 1:
-        fn(*args_before_runs, runs, *extra, out)
+        fn(la, runs, *extra, out)
         return
     bounds = np.linspace(0, n, threads + 1).astype(int)
     with ThreadPoolExecutor(max_workers=threads) as pool:
         futures = [
-            pool.submit(fn, *args_before_runs, runs[lo:hi], *extra, out[lo:hi])
+            pool.submit(fn, la, runs[lo:hi], *extra, out[lo:hi])
             for lo, hi in itertools.pairwise(bounds)
             if hi > lo
         ]

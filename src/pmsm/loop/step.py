@@ -6,17 +6,17 @@ run does the same arithmetic in the same order whichever loop runs it. A step fr
 
     command(ap, u, y, ue)              # the drive: u_t within the voltage limit, dead-time compensated
     count_input(acc, u0, u1) -> acc    # J_u
-    actuate(tp, ts, u, x, ua)          # the truth's actuator stages: the voltage reaching the motor
+    actuate(tp, TS, u, x, ua)          # the truth's actuator stages: the voltage reaching the motor
     plant step                         # x_{t+1} (a plug-in)
-    take(tp, ts, x, x_next, z, y)      # x_{t+1} (theta wrapped) and the truth's sensor stages: y_{t+1}
+    take(tp, TS, x, x_next, z, y)      # x_{t+1} (theta wrapped) and the truth's sensor stages: y_{t+1}
     estimator step                     # x(t+1|t+1) (a plug-in)
-    diverging(x, xh, Ph, u)            # stop where a value turned non-finite
-    accumulate(acc, ...) -> acc        # the metrics of step t + 1
+    diverging(X, XH, PH, U, b)         # stop where a value turned non-finite
+    accumulate(acc, ..., b) -> acc     # the metrics of step t + 1
     finish(acc, out, ...)              # the run's METRICS row
 
 The truth's stages (:class:`pmsm.plugins.contracts.Stage`) are composed into one chain per kind (:func:`chain`), in the
 order of :data:`pmsm.plugins.registry.STAGES`, each stage getting its own parameters (``tp.actuator[k]``,
-``tp.sensor[k]``) and its slice of the run's stage state ``ts``.
+``tp.sensor[k]``) and its slice of the runs' stage state ``TS`` (one column per run; one run alone is lane 0).
 """
 
 from __future__ import annotations
@@ -24,8 +24,6 @@ from __future__ import annotations
 import math
 from functools import cache
 from typing import NamedTuple
-
-import numpy as np
 
 from pmsm.model.transforms import wrap_angle
 from pmsm.numerics.jit import inline_kernel, kernel
@@ -37,6 +35,7 @@ from pmsm.truth.inverter import compensate, limit
 __all__ = [
     "ACC",
     "ACC_ZERO",
+    "J_U",
     "LOCK_ANGLE",
     "LOCK_MIN_S",
     "LOCK_START_S",
@@ -49,6 +48,7 @@ __all__ = [
     "diverging",
     "drive",
     "finish",
+    "input_energy",
     "loop_parts",
     "stage_key",
     "state_size",
@@ -78,6 +78,9 @@ LOCK_START_S = 0.25  # ... after the first 0.25 s
 #: counts are exact): a tuple in registers in the per-run loop, a column of a (len(ACC), B) array in a block.
 ACC = ("J_w", "J_u", "se_w", "se_th", "s_nees", "n_nees", "s_nis", "tail", "ref_tail", "lock_run", "lock_steps")
 
+#: The row of ``J_u`` in a block's accumulators.
+J_U = ACC.index("J_u")
+
 #: The accumulators of a run that has not started.
 ACC_ZERO = (0.0,) * len(ACC)
 
@@ -101,15 +104,24 @@ class TruthParams(NamedTuple):
 
 
 @inline_kernel
-def _no_stage(p, s, a0: float, a1: float, b0: float, b1: float):
+def _no_stage(p, TS, b: int, a0: float, a1: float, b0: float, b1: float):
     return a0, a1
 
 
 def _link(prev, step, k: int, lo: int, hi: int):
+    if hi == lo:  # a stage without state reads none: it gets the runs' whole state, no view made per run and step
+
+        @inline_kernel
+        def stateless(tp, TS, b, a0, a1, b0, b1):
+            a0, a1 = prev(tp, TS, b, a0, a1, b0, b1)
+            return step(tp[k], TS, a0, a1, b0, b1)
+
+        return stateless
+
     @inline_kernel
-    def link(tp, ts, a0, a1, b0, b1):
-        a0, a1 = prev(tp, ts, a0, a1, b0, b1)
-        return step(tp[k], ts[lo:hi], a0, a1, b0, b1)
+    def link(tp, TS, b, a0, a1, b0, b1):
+        a0, a1 = prev(tp, TS, b, a0, a1, b0, b1)
+        return step(tp[k], TS[lo:hi, b], a0, a1, b0, b1)
 
     return link
 
@@ -124,15 +136,17 @@ def _chain(steps: tuple, sizes: tuple, first: int):
 
 
 def chain(stages: tuple[Stage, ...], first: int = 0):
-    """The stages' single forms one after the other: ``f(params, ts, a0, a1, b0, b1) -> (a0, a1)``, where
-    ``params[k]`` is stage ``k``'s parameters and its state is ``ts[first + ...]`` (the stages' slices in order).
+    """The stages' single forms one after the other on lane ``b``: ``f(params, TS, b, a0, a1, b0, b1) -> (a0, a1)``,
+    where ``params[k]`` is stage ``k``'s parameters and its state is ``TS[first + ..., b]`` (the stages' slices in
+    order; one run's state is lane 0 of a column). The lane is an index, not a view, so that a truth without
+    stages costs a block nothing per run.
 
     Parameters
     ----------
     stages : tuple of Stage
         The stages of one kind, in the order they act.
     first : int
-        Where the chain's state begins in the run's stage state ``ts`` (the sensor chain follows the actuator's).
+        Where the chain's state begins in the runs' stage state ``TS`` (the sensor chain follows the actuator's).
 
     Returns
     -------
@@ -179,7 +193,7 @@ def _block_chain(f):
     @kernel
     def block(params, TS, A, B_):
         for b in range(A.shape[1]):
-            A[0, b], A[1, b] = f(params, TS[:, b], A[0, b], A[1, b], B_[0, b], B_[1, b])
+            A[0, b], A[1, b] = f(params, TS, b, A[0, b], A[1, b], B_[0, b], B_[1, b])
 
     return block
 
@@ -237,36 +251,57 @@ def command(ap, u, y, ue) -> None:
 
 
 @inline_kernel
-def diverging(x, xh, Ph, u) -> bool:
-    """Whether the truth ``x``, the belief ``xh, Ph`` or the input ``u`` holds a non-finite value (a run stops).
+def diverging(X, XH, PH, U, b: int) -> bool:
+    """Whether lane ``b``'s truth ``X``, belief ``XH, PH`` or input ``U`` holds a non-finite value (a run stops).
 
-    One sum is tested rather than each value: a NaN or an infinity anywhere makes it non-finite.
+    One sum is tested rather than each value: a NaN or an infinity anywhere makes it non-finite. The arrays are
+    a block's (:mod:`pmsm.loop.blocks`), every signal ``[component, run]``; one run's are their reshaped lane 0.
 
     Parameters
     ----------
-    x : ndarray
-        The true state (4,).
-    xh : ndarray
-        The estimate (4,).
-    Ph : ndarray
-        The estimate's covariance (4, 4); its diagonal and last column are tested.
-    u : ndarray
-        The input (2,) [V].
+    X : ndarray
+        The true states (4, lanes).
+    XH : ndarray
+        The estimates (4, lanes).
+    PH : ndarray
+        The estimates' covariances (4, 4, lanes); the diagonal and the last column are tested.
+    U : ndarray
+        The inputs (2, lanes) [V].
+    b : int
+        The lane.
 
     Returns
     -------
     bool
         True where a value is non-finite.
     """
-    chk = x[0] + x[1] + x[2] + x[3] + xh[0] + xh[1] + xh[2] + xh[3]
+    chk = X[0, b] + X[1, b] + X[2, b] + X[3, b] + XH[0, b] + XH[1, b] + XH[2, b] + XH[3, b]
     for i in range(4):
-        chk += Ph[i, i] + Ph[i, 3]
-    return not math.isfinite(chk + u[0] + u[1])
+        chk += PH[i, i, b] + PH[i, 3, b]
+    return not math.isfinite(chk + U[0, b] + U[1, b])
+
+
+@inline_kernel
+def input_energy(u_alpha: float, u_beta: float) -> float:
+    """The input's term of ``J_u``: ``|u_t|^2``.
+
+    Parameters
+    ----------
+    u_alpha, u_beta : float
+        The input ``u_t`` [V].
+
+    Returns
+    -------
+    float
+        ``u_alpha**2 + u_beta**2`` [V^2].
+    """
+    return u_alpha * u_alpha + u_beta * u_beta
 
 
 @inline_kernel
 def count_input(acc, u_alpha: float, u_beta: float):
-    """``acc`` with the input ``u_t`` counted in ``J_u``.
+    """``acc`` with the input ``u_t`` counted in ``J_u`` (a block adds :func:`input_energy` to its row
+    :data:`J_U` in place: loading and storing every accumulator of every run would cost it more than the sum).
 
     Parameters
     ----------
@@ -278,10 +313,10 @@ def count_input(acc, u_alpha: float, u_beta: float):
     Returns
     -------
     tuple of float
-        ``acc`` with ``u_alpha**2 + u_beta**2`` added to ``J_u`` [V^2].
+        ``acc`` with :func:`input_energy` added to ``J_u`` [V^2].
     """
     J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
-    J_u += u_alpha * u_alpha + u_beta * u_beta
+    J_u += input_energy(u_alpha, u_beta)
     return J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps
 
 
@@ -328,14 +363,17 @@ def finish(acc, out, t, diverged, tail_start, lock_min, dt) -> None:
 
 class LoopParts(NamedTuple):
     """The compiled pieces of one closed loop's step on one run (module docstring), for one plant, estimator and
-    truth; every argument is one run's (a 1-D array, or a view of a block's column).
+    truth; every argument is one run's (a 1-D array, or a view of a block's column), but for the stage state ``TS``
+    and the metrics' arrays, indexed by lane (one run alone is lane 0 of arrays of one column).
 
-    ``draw(tp, ts, x0, F0, st, z, x, y)``: the true ``x_0 ~ N(x0, F0 F0')`` (theta wrapped), the stage state
-    zeroed and ``y_0``, from the plant stream ``st``. ``start(tp, ep, x0, P0, F0, st, est_st, z, x, y, ts, xh, Ph)
-    -> ws``: ``draw``, then the estimator's ``x(0|0)`` and work. ``advance(pp, tp, ap, ep, ws, st, z, x, x_next,
-    y, u, ue, ua, ts, xh, Ph, T_L) -> NIS``: the step from the commanded ``u_t`` to the update with ``y_{t+1}``.
-    ``accumulate(acc, x, xh, Ph, err, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min) -> acc``:
-    step ``t``'s metrics (``err``, ``L``, ``wv`` scratch).
+    ``draw(tp, TS, b, x0, F0, st, z, x, y)``: the true ``x_0 ~ N(x0, F0 F0')`` (theta wrapped), lane ``b``'s
+    stage state zeroed and ``y_0``, from the plant stream ``st``. ``start(tp, ep, x0, P0, F0, st, est_st, z, x, y,
+    TS, xh, Ph) -> ws``: ``draw``, then the estimator's ``x(0|0)`` and work. ``advance(pp, tp, ap, ep, ws, st, z,
+    x, x_next, y, u, ue, ua, TS, xh, Ph, T_L) -> NIS``: the step from the commanded ``u_t`` to the update with
+    ``y_{t+1}``.
+    ``accumulate(acc, X, XH, PH, E, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min, b) -> acc``:
+    step ``t``'s metrics of lane ``b`` (``E`` the lanes' error scratch, ``L``, ``wv`` scratch; one run passes
+    its arrays reshaped to lane 0).
 
     Attributes
     ----------
@@ -371,8 +409,8 @@ class LoopParts(NamedTuple):
 
     draw: object
     start: object
-    act: object  # the actuator chain on scalars (pmsm.loop.step.chain): (tp.actuator, ts, u0, u1, i0, i1) -> (u0, u1)
-    sen: object  # the sensor chain on scalars: (tp.sensor, ts, i0, i1, z0, z1) -> (y0, y1)
+    act: object  # the actuator chain (pmsm.loop.step.chain): (tp.actuator, TS, b, u0, u1, i0, i1) -> (u0, u1)
+    sen: object  # the sensor chain on scalars: (tp.sensor, TS, b, i0, i1, z0, z1) -> (y0, y1)
     command: object
     actuate: object
     take: object
@@ -420,59 +458,60 @@ def _compile_parts(plant: Plant, estimator: Estimator, actuator: tuple, sensor: 
     sen = chain(sensor, state_size(actuator))
 
     @inline_kernel
-    def draw(tp, ts, x0, F0, st, z, x, y):
+    def draw(tp, TS, b, x0, F0, st, z, x, y):
         normals(st, z[:6])
         for i in range(4):
             x[i] = x0[i] + F0[i, 0] * z[0] + F0[i, 1] * z[1] + F0[i, 2] * z[2] + F0[i, 3] * z[3]
         x[3] = wrap_angle(x[3])
-        for i in range(ts.shape[0]):
-            ts[i] = 0.0
-        y[0], y[1] = sen(tp.sensor, ts, x[0], x[1], z[4], z[5])
+        for i in range(TS.shape[0]):
+            TS[i, b] = 0.0
+        y[0], y[1] = sen(tp.sensor, TS, b, x[0], x[1], z[4], z[5])
 
     @inline_kernel
-    def start(tp, ep, x0, P0, F0, st, est_st, z, x, y, ts, xh, Ph):
-        draw(tp, ts, x0, F0, st, z, x, y)
+    def start(tp, ep, x0, P0, F0, st, est_st, z, x, y, TS, xh, Ph):
+        draw(tp, TS, 0, x0, F0, st, z, x, y)
         return est_init(ep, x0, P0, y, xh, Ph, est_st)
 
     @inline_kernel
-    def actuate(tp, ts, u, x, ua):
-        ua[0], ua[1] = act(tp.actuator, ts, u[0], u[1], x[0], x[1])
+    def actuate(tp, TS, u, x, ua):
+        ua[0], ua[1] = act(tp.actuator, TS, 0, u[0], u[1], x[0], x[1])
 
     @inline_kernel
-    def take(tp, ts, x, x_next, z, y):
+    def take(tp, TS, x, x_next, z, y):
         for i in range(3):
             x[i] = x_next[i]
         x[3] = wrap_angle(x_next[3])
-        y[0], y[1] = sen(tp.sensor, ts, x[0], x[1], z[4], z[5])
+        y[0], y[1] = sen(tp.sensor, TS, 0, x[0], x[1], z[4], z[5])
 
     @inline_kernel
-    def advance(pp, tp, ap, ep, ws, st, z, x, x_next, y, u, ue, ua, ts, xh, Ph, T_L):
+    def advance(pp, tp, ap, ep, ws, st, z, x, x_next, y, u, ue, ua, TS, xh, Ph, T_L):
         normals(st, z)
-        actuate(tp, ts, u, x, ua)
+        actuate(tp, TS, u, x, ua)
         plant_step(pp, x, ua, T_L, z, x_next)
-        take(tp, ts, x, x_next, z, y)
+        take(tp, TS, x, x_next, z, y)
         return est_step(ep, xh, Ph, ws, ue, y)
 
     @inline_kernel
-    def accumulate(acc, x, xh, Ph, err, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min):
+    def accumulate(acc, X, XH, PH, E, L, wv, nis, omega_bar, t, tail_start, lock_start, lock_min, b):
         J_w, J_u, se_w, se_th, s_nees, n_nees, s_nis, tail, ref_tail, lock_run, lock_steps = acc
-        dw = x[2] - omega_bar
+        dw = X[2, b] - omega_bar
         J_w += dw * dw
         for i in range(4):
-            err[i] = xh[i] - x[i]
-        err[3] = wrap_angle(err[3])
-        se_w += err[2] * err[2]
-        se_th += err[3] * err[3]
+            E[i, b] = XH[i, b] - X[i, b]
+        e_th = wrap_angle(E[3, b])
+        E[3, b] = e_th
+        se_w += E[2, b] * E[2, b]
+        se_th += e_th * e_th
         if has_cov:
-            q = chol_solve_quad(Ph, err, nees_start, L, wv)
+            q = chol_solve_quad(PH, E, b, nees_start, L, wv)
             if math.isfinite(q):
                 s_nees += q
                 n_nees += 1.0
         s_nis += nis
         if t >= tail_start:
-            tail += x[2]
+            tail += X[2, b]
             ref_tail += omega_bar
-        if t > lock_start and abs(err[3]) > LOCK_ANGLE:
+        if t > lock_start and abs(e_th) > LOCK_ANGLE:
             lock_run += 1.0
         else:
             if lock_run >= lock_min:
@@ -497,8 +536,3 @@ def store_acc(A, b: int, acc) -> None:
     """The per-run tuple ``acc`` into column ``b`` of ``A``."""
     for k in range(len(acc)):
         A[k, b] = acc[k]
-
-
-def zero_state(n: int) -> np.ndarray:
-    """A run's stage state of ``n`` values (at least one, so that no array is empty)."""
-    return np.zeros(max(n, 1))

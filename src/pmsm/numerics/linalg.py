@@ -142,18 +142,22 @@ def inv2(a: float, b: float, c: float, d: float) -> tuple[float, float, float, f
 
 
 @inline_kernel
-def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: np.ndarray) -> float:
-    """``e' P^-1 e`` over the trailing block ``[start:, start:]``; NaN if that block is not PD.
+def chol_solve_quad(P: np.ndarray, e: np.ndarray, b: int, start: int, L: np.ndarray, w: np.ndarray) -> float:
+    """``e' P^-1 e`` of lane ``b`` over the trailing block ``[start:, start:]``; NaN if that block is not PD.
 
     Square-root-free Cholesky ``P = L D L'`` (unit lower ``L``; ``D`` kept on L's diagonal), then
-    ``e' P^-1 e = sum_i w_i^2 / D_i`` with ``L w = e``. Inlined, so a constant ``start`` unrolls the loops.
+    ``e' P^-1 e = sum_i w_i^2 / D_i`` with ``L w = e``. Inlined, so a constant ``start`` unrolls the loops. The
+    lane is an index rather than a view (``P[:, :, b]``): a block of runs calls it once per run and step, and a
+    view costs its construction and reference count there; one run is the lane 0 of ``P.reshape((n, n, 1))``.
 
     Parameters
     ----------
     P : ndarray
-        Symmetric matrix, shape (n, n).
+        Symmetric matrices, shape (n, n, lanes).
     e : ndarray
-        Vector, shape (n,).
+        Vectors, shape (n, lanes).
+    b : int
+        The lane.
     start : int
         First index of the block.
     L : ndarray
@@ -169,20 +173,20 @@ def chol_solve_quad(P: np.ndarray, e: np.ndarray, start: int, L: np.ndarray, w: 
     n = P.shape[0]
     ok = True
     for j in range(start, n):
-        dj = P[j, j]
+        dj = P[j, j, b]
         for k in range(start, j):
             dj -= L[j, k] * L[j, k] * L[k, k]
         ok = ok and dj > 0.0  # no early exit: straight-line code, which a block of runs interleaves
         L[j, j] = dj
         inv = 1.0 / dj
         for i in range(j + 1, n):
-            s = P[i, j]
+            s = P[i, j, b]
             for k in range(start, j):
                 s -= L[i, k] * L[j, k] * L[k, k]
             L[i, j] = s * inv
     q = 0.0
     for i in range(start, n):
-        s = e[i]
+        s = e[i, b]
         for k in range(start, i):
             s -= L[i, k] * w[k]
         w[i] = s

@@ -47,9 +47,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pmsm.estimators.ekf import EKFParams, ekf_update
+from pmsm.io.checks import check_count, check_seed
 from pmsm.loop.columns import per_run_rows, summarize
 from pmsm.loop.engine import LOCK_START_S, METRICS, TRAJECTORY, default_threads, kernels
-from pmsm.loop.simulation import check_seed, horizon_steps, loop_steps, prepare_loop
+from pmsm.loop.simulation import horizon_steps, loop_steps, prepare_loop
 from pmsm.model.dynamics import STATE_NAMES, jacobian_A, jacobian_A_into
 from pmsm.model.params import Coeffs, DriveConfig, check_covariance, coeffs
 from pmsm.model.transforms import wrap_angle
@@ -239,9 +240,8 @@ def _accumulator(run_one):
     covariance along the run's own true trajectory (the diagnostic ``riccati`` of :class:`BoundResult`)."""
 
     @kernel(cache=False, nogil=True)
-    def accumulate(
-        pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs, cw_size, co, kp, B0, met, acc, mean, m2, se, ric
-    ):
+    def accumulate(la, runs, cw_size, co, kp, B0, met, acc, mean, m2, se, ric):
+        n_steps = la.n_steps
         traj = np.empty((n_steps + 1, len(TRAJECTORY)))
         A = np.empty((4, 4))
         P = np.empty((4, 4))
@@ -253,7 +253,7 @@ def _accumulator(run_one):
         T = ws[1]
         for r in range(runs.shape[0]):
             cw = np.zeros(cw_size)
-            run_one(pp, sp, ap, ep, cp, x0, P0, F0, ref, load, n_steps, seed, runs[r], cw, met[r], traj, True)
+            run_one(la, runs[r], cw, met[r], traj, True)
             if met[r, _DIVERGED] != 0.0:
                 continue  # counted by the caller; the expectations are over the runs that stayed finite
             acc[0] += 1
@@ -545,10 +545,9 @@ def posterior_crb(
     BoundResult
         The bound and the estimator's error on the same runs.
     """
-    if not isinstance(runs, int | np.integer) or isinstance(runs, bool) or runs < 1:
-        raise ValueError(f"runs must be a positive integer, got {runs!r}")
-    if threads is not None and (not isinstance(threads, int) or threads < 1):
-        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    runs = check_count(runs, "runs")
+    if threads is not None:
+        threads = check_count(threads, "threads")
     seed = check_seed(seed)
     config = config or DriveConfig()
     loop = prepare_loop(scenario, estimator, controller, None, config, controller_options, estimator_options)
@@ -573,7 +572,7 @@ def posterior_crb(
         if ids.size:
             m = np.empty((ids.size, len(METRICS)))
             gm = groups[g]
-            accumulate(*args, ids, loop.cw_size, co, kp, B0, m, counts[g], gm.mean, gm.m2, gm.se, gm.ric)
+            accumulate(args, ids, loop.cw_size, co, kp, B0, m, counts[g], gm.mean, gm.m2, gm.se, gm.ric)
             met[lo + g : hi : GROUPS] = m
 
     with ThreadPoolExecutor(max_workers=min(threads or default_threads(), GROUPS)) as pool:
