@@ -3,10 +3,12 @@ test-only stage, registered here, run by the engine in both paths without any ch
 
 from __future__ import annotations
 
+import re
 from typing import NamedTuple
 
 import numpy as np
 import pytest
+from pydantic import BaseModel, ConfigDict, Field
 
 from pmsm.loop.simulation import prepare_loop, run_study, simulate
 from pmsm.loop.step import METRICS, block_chain, chain
@@ -14,14 +16,14 @@ from pmsm.model.params import DriveConfig
 from pmsm.numerics.jit import kernel
 from pmsm.plugins.contracts import STAGE_KINDS, Stage
 from pmsm.plugins.registry import STAGES
-from pmsm.truth.scenarios import get_scenario
+from pmsm.truth.scenarios import Scenario, get_scenario
 
 
 @kernel
 def _single(f, p, s, A, B_, out):
-    """The single form run after run (each run with its own state column ``s[:, b]``)."""
+    """The single form run after run (each run with its own state column ``s[:, b]``, lane ``b``)."""
     for b in range(A.shape[1]):
-        out[0, b], out[1, b] = f(p, s[:, b], A[0, b], A[1, b], B_[0, b], B_[1, b])
+        out[0, b], out[1, b] = f(p, s, b, A[0, b], A[1, b], B_[0, b], B_[1, b])
 
 
 def _every_non_ideality():
@@ -65,13 +67,25 @@ class GainErrorParams(NamedTuple):
     gain: float
 
 
+class GainErrorOptions(BaseModel):
+    """Its table in a scenario file, ``[truth.stages.test-gain-error]``."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    gain: float = Field(gt=0.0, le=2.0)
+
+
 @kernel
 def gain_error(p, s, u_alpha, u_beta, i_alpha, i_beta):
     return p.gain * u_alpha, p.gain * u_beta
 
 
-GAIN_ERROR = Stage("test-gain-error", "the inverter's voltage 3% low (test only)", "actuator", gain_error,
-                   lambda scenario, config: GainErrorParams(0.97))  # fmt: skip
+def _gain_error_params(scenario, config):
+    opts = scenario.truth.stage_options("test-gain-error")
+    return None if opts is None else GainErrorParams(opts["gain"])
+
+
+GAIN_ERROR = Stage("test-gain-error", "the inverter's voltage gain error (test only)", "actuator", gain_error,
+                   _gain_error_params, options=GainErrorOptions)  # fmt: skip
 
 
 @pytest.fixture
@@ -83,9 +97,20 @@ def gain_error_stage():
         STAGES.unregister(GAIN_ERROR.name)
 
 
+def _with_gain_error(sc, gain: float = 0.97):
+    """``sc`` with the test stage's table, through the scenario loader (as a scenario file gives it)."""
+    data = sc.model_dump()
+    data["truth"]["stages"] = {"test-gain-error": {"gain": gain}}
+    return Scenario.model_validate(data)
+
+
 def test_a_new_stage_runs_in_both_paths_without_editing_the_engine(gain_error_stage):
-    """With every registered stage too (delay, dead time, gain and offset, noise, quantization)."""
-    sc = _every_non_ideality()
+    """With every registered stage too (delay, dead time, gain and offset, noise, quantization); its parameters
+    come from the scenario's ``[truth.stages.test-gain-error]`` table, with no field added to the format."""
+    sc = _with_gain_error(_every_non_ideality())
+    assert not sc.truth.ideal
+    without = prepare_loop(_every_non_ideality(), "ekf", "pi", None, None, None)
+    assert "test-gain-error" not in [s.name for s in without.spec.actuator]  # no table: the stage is left out
     kw = {"estimator": "ekf", "controller": "pi", "runs": 9, "horizon_s": 0.1, "seed": 3, "threads": 1}
     loop = prepare_loop(sc, "ekf", "pi", None, None, None)
     assert [s.name for s in loop.spec.actuator] == ["computation-delay", "dead-time", "test-gain-error"]
@@ -101,3 +126,20 @@ def test_a_new_stage_runs_in_both_paths_without_editing_the_engine(gain_error_st
         assert not np.array_equal(run_study(sc, block_size=1, **kw).per_run["speed_loss"], per_run["speed_loss"])
     finally:
         STAGES.register(GAIN_ERROR.name, GAIN_ERROR.description, lambda: GAIN_ERROR)
+
+
+def test_a_stage_s_table_is_checked_by_its_options_model(gain_error_stage):
+    from pmsm.truth.scenarios import parse_scenario
+
+    base = 'name = "x"\n[prior]\nx0 = [0.0, 0.0, 1.0, 0.0]\nP0 = [0.01, 0.01, 0.01, 0.01]\n'
+    sc = parse_scenario(base + "[truth.stages.test-gain-error]\ngain = 0.9\n")
+    assert sc.truth.stage_options("test-gain-error") == {"gain": 0.9}
+    for table, says in (
+        ("[truth.stages.test-gain-eror]\ngain = 0.9\n", "test-gain-error"),  # a typo: the close name offered
+        ("[truth.stages.test-gain-error]\ngain = 3.0\n", "truth.stages: test-gain-error.gain: "),
+        ("[truth.stages.test-gain-error]\ngain = 0.9\ngian = 0.9\n", "truth.stages: test-gain-error.gian: "),
+        ("[truth.stages.dead-time]\nU = 1.0\n", "its parameters have keys"),  # the seed's stages have keys
+    ):
+        with pytest.raises(ValueError, match=re.escape(says)) as e:
+            parse_scenario(base + table)
+        assert "\n" not in str(e.value), str(e.value)

@@ -235,6 +235,11 @@ class Stage:
         ``(scenario, config) -> params``; None: the truth has no such stage (it is left out of the loop).
     state_size : int
         Per-run state values (a delay's memory), zeroed at the start of a run.
+    options : type or None
+        A pydantic model of the stage's parameters in a scenario file, ``[truth.stages.<name>]``: a stage added
+        by a plug-in gets its parameters there, validated by this model, with no field added to the scenario
+        format (the seed's stages have their own keys). ``make_params`` finds them, validated and dumped, in
+        ``scenario.truth.stages[name]`` (:meth:`pmsm.truth.scenarios.Truth.stage_options`).
     """
 
     name: str
@@ -243,3 +248,4 @@ class Stage:
     step: Any
     make_params: Callable[..., tuple | None]  # (scenario, config) -> params; None: the truth has no such stage
     state_size: int = 0  # per-run state values (a delay's memory), zeroed at the start of a run
+    options: Any = None  # a pydantic model of its [truth.stages.<name>] table; None: it takes none there

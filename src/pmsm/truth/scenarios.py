@@ -71,6 +71,7 @@ dead_time_voltage = 0.0        # U_dt [V]: the phase voltage error -U_dt sign(i_
 offset = [0.0, 0.0]            # [A], per axis
 gain = [1.0, 1.0]
 quantization = 0.0             # ADC step [A]
+# [truth.stages.NAME]          # a plug-in stage's parameters (pmsm.plugins.contracts.Stage.options); none built in
 [compensation]                 # the drive's side: its dead-time compensation; default none
 dead_time_voltage = 0.0        # nominal U_dt [V] the drive corrects (the truth's may differ)
 current_band = 0.05            # [A]: the phase current's sign, smoothed linearly over +-current_band
@@ -294,6 +295,9 @@ class Truth(BaseModel):
         The inverter's dead time.
     sensor : Sensor
         The current sensor's non-idealities.
+    stages : dict of str to dict
+        The parameters of truth stages that take theirs here (a plug-in's, ``[truth.stages.<name>]``), by stage
+        name, each validated by its stage's ``options`` model (:class:`pmsm.plugins.contracts.Stage`).
     """
 
     model_config = _STRICT
@@ -304,6 +308,33 @@ class Truth(BaseModel):
     delay_samples: int = Field(0, ge=0, le=1, description="computation delay: u_t applied from t+1")
     inverter: Inverter = Field(default_factory=Inverter)
     sensor: Sensor = Field(default_factory=Sensor)
+    stages: dict[str, dict] = Field(default_factory=dict)
+
+    @field_validator("stages", mode="before")
+    @classmethod
+    def _check_stages(cls, v: object) -> object:
+        if not isinstance(v, dict):
+            return v
+        from pmsm.plugins.registry import STAGES, unknown_name  # its records import this module's neighbours
+
+        out = {}
+        for name, opts in v.items():
+            if name not in STAGES:
+                raise ValueError(unknown_name("truth stage", name, list(STAGES)))
+            model = STAGES[name].options
+            if model is None:
+                raise ValueError(
+                    f"stage {name!r} takes no [truth.stages.{name}] table: its parameters have keys of their own"
+                )
+            if not isinstance(opts, dict):
+                raise ValueError(f"{name} must be a table of its parameters, got {opts!r}")
+            try:
+                out[name] = model.model_validate(opts).model_dump()
+            except ValidationError as e:
+                err = e.errors()[0]
+                where = ".".join(str(x) for x in err["loc"])
+                raise ValueError(f"{name}.{where}: {err['msg'].removeprefix('Value error, ')}") from None
+        return out
 
     @field_validator("motor", mode="before")
     @classmethod
@@ -336,7 +367,23 @@ class Truth(BaseModel):
             and self.delay_samples == 0
             and self.inverter.dead_time_voltage == 0.0
             and self.sensor.ideal
+            and not self.stages
         )
+
+    def stage_options(self, name: str) -> dict | None:
+        """The validated parameters that stage ``name`` has in ``[truth.stages.<name>]``, or None.
+
+        Parameters
+        ----------
+        name : str
+            The stage's registry name.
+
+        Returns
+        -------
+        dict or None
+            Its parameters (its ``options`` model dumped), None where the scenario gives it none.
+        """
+        return self.stages.get(name)
 
     def plant_config(self, nominal: DriveConfig) -> DriveConfig:
         """The nominal drive with this truth's motor parameters (validated as a whole).
