@@ -336,7 +336,7 @@ def test_work_the_checks_refuse_before_it_starts(capsys, tmp_path, monkeypatch):
     assert not (tmp_path / "e.csv").exists()
     monkeypatch.undo()
     code, _, err = run(capsys, "bench", "--batch-runs", "2", "--steps", "99999999999999", "--controllers", "")
-    assert code == 2 and "--steps must be from 4 to 10000000" in err
+    assert code == 2 and "--steps must be an integer in [4, 10000000]" in err
 
     def exhausted(*args, **kwargs):
         raise MemoryError

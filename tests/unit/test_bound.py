@@ -284,8 +284,8 @@ def test_cli_bound_writes_the_table_and_reports(capsys, tmp_path):
     ("argv", "message"),
     [
         (["--out", "b.txt"], "--out b.txt: use a .csv, .parquet or .mat file name"),
-        (["--runs", "0"], "--runs must be >= 1"),
-        (["--threads", "0"], "--threads must be >= 1"),
+        (["--runs", "0"], "--runs must be a positive integer"),
+        (["--threads", "0"], "--threads must be a positive integer"),
         (["--scenario", "nope"], "unknown scenario 'nope'"),
         (["--estimator", "nope", "--horizon", "0.01"], "unknown estimator 'nope'"),
         (["--runs", "x"], "--runs takes a whole number, got 'x'"),

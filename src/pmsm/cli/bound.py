@@ -34,6 +34,7 @@ def bound_cmd(
 ) -> None:
     """Posterior Cramér-Rao bound on the RMSE of omega and theta over time, along a closed-loop study
     (docs/bound.md), with the loop estimator's RMSE on the same runs."""
+    from pmsm.io.checks import check_count
     from pmsm.io.console import Progress
     from pmsm.io.files import WRITE_FORMATS, write_table
     from pmsm.io.paths import check_output_file
@@ -41,10 +42,9 @@ def bound_cmd(
     from pmsm.studies.bound import bound_memory, posterior_crb
 
     check_output_file(out, suffixes=WRITE_FORMATS)
-    if runs < 1:
-        raise ValueError(f"--runs must be >= 1, got {runs}")
-    if threads is not None and threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {threads}")
+    check_count(runs, "--runs")
+    if threads is not None:
+        check_count(threads, "--threads")
     check_memory(bound_memory(scenario, runs, horizon), f"--runs {runs}", "lower --runs or --horizon")
     with Progress() as prog:
         prog.start(f"bound {scenario} {controller}/{estimator}", runs)

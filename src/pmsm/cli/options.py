@@ -227,8 +227,9 @@ def _config(path: Path | None) -> Any:
 
 
 def _check_count(flag: str, value: int, lo: int, hi: int | None = None) -> None:
-    if value < lo or (hi is not None and value > hi):
-        fail(f"{flag} must be {'from ' + str(lo) + ' to ' + str(hi) if hi else '>= ' + str(lo)}, got {value}")
+    from pmsm.io.checks import check_count  # the library's rule and message (a ValueError is one line, exit 2)
+
+    check_count(value, flag, lo, hi)
 
 
 def _steps(horizon: float, config: Any) -> int:

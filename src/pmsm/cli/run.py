@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -125,11 +124,11 @@ def compare_cmd(
         _check_count("--threads", threads, 1, MAX_THREADS)
     cfg = _config(config)
     _steps(_horizons(horizon, scs), cfg)
-    from pmsm.loop.simulation import check_seed, study_memory
+    from pmsm.io.checks import check_number, check_seed
+    from pmsm.loop.simulation import study_memory
 
-    check_seed(seed)
-    if not (math.isfinite(q) and q >= 0):
-        fail(f"--q must be a finite number >= 0, got {q:g}")
+    check_seed(seed, "--seed")
+    check_number(q, "--q")
     _memory(study_memory(runs), f"--runs {runs}", "lower --runs (a later call can continue with other run indices)")
     options = _controller_options(ctrls, {"v": v, "h": h, "lam": lam}, copt, cfg)
     eoptions = _estimator_options(ests, eopt, cfg)
@@ -189,12 +188,12 @@ def simulate_cmd(
     parse_names(estimator, "estimator", flag="--estimator", many=False)
     if plant is not None:
         parse_names(plant, "plant", flag="--plant", many=False)
-    from pmsm.loop.simulation import check_index, trajectory_memory
+    from pmsm.io.checks import check_index, check_number, check_seed
+    from pmsm.loop.simulation import trajectory_memory
 
-    check_index(seed, "--seed")
+    check_seed(seed, "--seed")
     check_index(run, "--run")
-    if not (math.isfinite(q) and q >= 0):
-        fail(f"--q must be a finite number >= 0, got {q:g}")
+    check_number(q, "--q")
     cfg = _config(config)
     n = _steps(_horizons(horizon, [scenario]), cfg)
     inputs = (config,) if config else ()

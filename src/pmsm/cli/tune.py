@@ -51,14 +51,15 @@ def tune_cmd(
     parse_names(estimator, "estimator", flag="--estimator", many=False)
     scs = parse_names(scenario, "scenario", flag="--scenario", allow_all=True)
     from pmsm.controllers import CONTROLLERS
-    from pmsm.loop.simulation import check_seed, study_memory
+    from pmsm.io.checks import check_seed
+    from pmsm.loop.simulation import study_memory
     from pmsm.studies.tuning import OBJECTIVES, tune
 
     if objective not in OBJECTIVES:
         fail("--objective: " + unknown_name("objective", objective, OBJECTIVES))
     if seed == 0:
         fail("--seed 0 is the study seed; tune on another seed (default 1000) so tuning and study runs differ")
-    check_seed(seed)
+    check_seed(seed, "--seed")
     _check_count("--runs", runs, 1)
     _memory(study_memory(runs), f"--runs {runs}", "lower --runs")
     n = _steps(_horizons(horizon, scs), _config(None))

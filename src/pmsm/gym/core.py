@@ -4,7 +4,6 @@ kept in blocks (:mod:`pmsm.gym.kernels`), and the checks of the environments' ar
 from __future__ import annotations
 
 import itertools
-import math
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -12,6 +11,7 @@ import numpy as np
 
 from pmsm.controllers.observation import OBSERVE, observation_bounds, observation_names
 from pmsm.gym.kernels import ENDED, NI, RUN, RUNNING, SEED, STATUS, STRIDE, EnvState, compile_env, scratch
+from pmsm.io.checks import check_count, check_number
 from pmsm.loop.blocks import block_parts
 from pmsm.loop.engine import BLOCK
 from pmsm.loop.simulation import loop_steps, prepare_loop
@@ -19,7 +19,7 @@ from pmsm.loop.step import ACC, METRICS
 from pmsm.model.params import DriveConfig
 from pmsm.truth.scenarios import Scenario
 
-__all__ = ["Core", "check_int", "entry_point", "study_seed"]
+__all__ = ["Core", "entry_point", "study_seed"]
 
 _MAX_PREVIEW = 10_000
 
@@ -52,35 +52,6 @@ def entry_point(dispatcher, args: tuple):
 def check_choice(value: object, name: str, choices: tuple) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
-
-
-def check_int(value: object, name: str, lo: int, hi: int) -> int:
-    """``value`` as an int if it is an integer in ``[lo, hi]``, else a one-line ``ValueError`` naming ``name``.
-
-    Parameters
-    ----------
-    value : object
-        The argument to check (a bool is refused: it is not meant as a count).
-    name : str
-        The argument's name in the message.
-    lo, hi : int
-        The bounds, both allowed.
-
-    Returns
-    -------
-    int
-        ``value`` as a Python int.
-    """
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
-        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
-
-
-def check_number(value: object, name: str, positive: bool) -> float:
-    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
-    if not (ok and math.isfinite(value) and (value > 0 if positive else value >= 0)):
-        raise ValueError(f"{name} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
-    return float(value)
 
 
 class Core:
@@ -136,16 +107,16 @@ class Core:
         threads: int,
     ) -> None:
         check_choice(observe, "observe", OBSERVE)
-        preview = check_int(preview, "preview", 0, _MAX_PREVIEW)
-        q = check_number(q, "q", positive=False)
+        preview = check_count(preview, "preview", 0, _MAX_PREVIEW)
+        q = check_number(q, "q")
         # the controller slot of the loop is unused: the agent is the controller
         loop = prepare_loop(scenario, estimator, "pi", plant, config, None, estimator_options)
         self.loop = loop
         self.n_steps = loop_steps(loop, horizon_s)
         co = loop.ap.co
-        self.scale = co.u_max if action_scale is None else check_number(action_scale, "action_scale", True)
+        self.scale = co.u_max if action_scale is None else check_number(action_scale, "action_scale", strict=True)
         self.observe, self.preview, self.mode = observe, preview, mode
-        self.threads = check_int(threads, "threads", 1, 256)
+        self.threads = check_count(threads, "threads", 1, 256)
         self.q = q
         self.names = observation_names(observe, preview)
         self.low, self.high = observation_bounds(observe, preview)

@@ -8,8 +8,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from pmsm.gym.core import Core, check_int, study_seed
-from pmsm.loop.simulation import check_index
+from pmsm.gym.core import Core, study_seed
+from pmsm.io.checks import check_count, check_index
 from pmsm.model.params import DriveConfig
 from pmsm.truth.scenarios import Scenario
 
@@ -67,7 +67,7 @@ class PMSMEnv(gymnasium.Env):
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (PMSMEnv renders nothing), got {render_mode!r}")
-        self.run_stride = check_int(run_stride, "run_stride", 1, 2**62)
+        self.run_stride = check_count(run_stride, "run_stride", 1, 2**62)
         self._core = Core(1, scenario, estimator, plant, config, estimator_options, horizon_s, q, observe, preview,
                            action_scale, mode=2, threads=1)  # fmt: skip
         c = self._core

@@ -9,9 +9,9 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from pmsm.gym.core import Core, check_int, study_seed
+from pmsm.gym.core import Core, study_seed
 from pmsm.gym.kernels import END, RUN, SEED, STRIDE, TERM, TRUNC
-from pmsm.loop.simulation import check_index
+from pmsm.io.checks import check_count, check_index
 from pmsm.loop.step import METRICS
 from pmsm.model.params import DriveConfig
 from pmsm.truth.scenarios import Scenario
@@ -62,7 +62,7 @@ class PMSMVectorEnv(VectorEnv):
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (PMSMVectorEnv renders nothing), got {render_mode!r}")
-        n = check_int(num_envs, "num_envs", 1, _MAX_ENVS)
+        n = check_count(num_envs, "num_envs", 1, _MAX_ENVS)
         modes = {m.value: m for m in AutoresetMode}
         mode = modes.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
         if mode not in _MODES:

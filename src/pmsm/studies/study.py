@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pmsm.io.checks import check_count
 from pmsm.model.params import DriveConfig
 from pmsm.studies.studyfile import Study
 from pmsm.truth.scenarios import Scenario
@@ -173,8 +174,7 @@ def limit_runs(study: Study, first_runs: int) -> Study:
     Study
         A copy with every cell's run count at most ``first_runs``.
     """
-    if first_runs < 1:
-        raise ValueError(f"--first-runs must be >= 1, got {first_runs}")
+    check_count(first_runs, "--first-runs")
     cells = tuple(replace(c, runs=min(c.runs, first_runs)) for c in study.cells)
     return replace(study, cells=cells)
 
@@ -200,10 +200,10 @@ def check_run(study: Study, scheduler: str, workers: int | None, threads: int | 
     from pmsm.studies.schedulers import check_scheduler
 
     # the count's own bounds first: "--threads is for --scheduler local" would puzzle on local
-    if threads is not None and not 1 <= threads <= MAX_THREADS and scheduler == "local":
-        raise ValueError(f"--threads must be from 1 to {MAX_THREADS}, got {threads}")
-    if workers is not None and not 1 <= workers <= MAX_WORKERS and scheduler == "dask":
-        raise ValueError(f"--workers must be from 1 to {MAX_WORKERS} (processes on this machine), got {workers}")
+    if threads is not None and scheduler == "local":
+        check_count(threads, "--threads", 1, MAX_THREADS)
+    if workers is not None and scheduler == "dask":
+        check_count(workers, "--workers", 1, MAX_WORKERS)
     check_scheduler(scheduler, workers, threads)
     where = f"{study.file_path}: " if study.file_path else ""
     runs = max(c.runs for c in study.cells)

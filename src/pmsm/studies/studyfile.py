@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
+from pmsm.io.checks import check_count, check_number, check_seed
 from pmsm.model.params import DriveConfig, config_from_data, load_config
 from pmsm.truth.plants import PLANTS
 from pmsm.truth.scenarios import Scenario, get_scenario
@@ -675,14 +676,11 @@ def study_from_grid(
         The resolved study.
     """
     # the messages of run_study, which the command line has always given
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ValueError(f"runs must be a positive integer, got {runs!r}")
+    check_count(runs, "runs")
     if horizon_s is not None and not (math.isfinite(horizon_s) and horizon_s > 0):
         raise ValueError(f"horizon must be a positive number of seconds, got {horizon_s}")
-    if not (math.isfinite(q) and q >= 0):
-        raise ValueError(f"q must be a finite number >= 0, got {q!r}")
-    if not 0 <= seed < 2**63:
-        raise ValueError(f"seed must be an integer in [0, 2^63), got {seed!r}")
+    check_number(q, "q")
+    check_seed(seed)
     f = _File(
         name=name,
         scenarios=list(scenarios),
