@@ -57,11 +57,12 @@ def _load(root: Path, sc: str, c: str, e: str, runs: int, seed: int) -> StudyRes
     per_run = {k: table[k].to_numpy() for k in table.column_names}
     meta = ("scenario", "controller", "estimator", "plant", "runs", "horizon_s", "seed", "wall_s", "steps_per_s")
     summary = {k: v for k, v in rec.items() if k not in meta}
-    return StudyResult(
+    res = StudyResult(
         scenario=sc, estimator=e, controller=c, plant=rec["plant"], runs=runs, horizon_s=rec["horizon_s"],
-        seed=seed, q=rec["q"], per_run=per_run, summary=summary, wall_s=rec["wall_s"],
-        steps_per_s=rec["steps_per_s"],
+        seed=seed, q=rec["q"], per_run=per_run, wall_s=rec["wall_s"], steps_per_s=rec["steps_per_s"],
     )  # fmt: skip
+    res.summary = summary  # the stored record's figures, not recomputed (StudyResult.summary is computed when asked)
+    return res
 
 
 def paired(res: StudyResult, ref: StudyResult) -> dict:

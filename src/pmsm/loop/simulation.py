@@ -16,11 +16,13 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from pmsm.controllers import CONTROLLERS
 from pmsm.estimators import ESTIMATORS
+from pmsm.io.checks import check_count, check_index, check_number, check_seed
 from pmsm.loop.columns import per_run_rows, summarize
 from pmsm.loop.engine import METRICS, TRAJECTORY, LoopArgs, LoopSpec, kernels, offline_kernel, run_parallel
 from pmsm.loop.step import TruthParams
@@ -36,9 +38,7 @@ __all__ = [
     "StudyResult",
     "Trajectory",
     "available_memory",
-    "check_index",
     "check_memory",
-    "check_seed",
     "diverged_at",
     "estimate_offline",
     "format_bytes",
@@ -282,43 +282,6 @@ def loop_steps(loop: Loop, horizon_s: float | None) -> int:
     return horizon_steps(loop.scenario.horizon_s if horizon_s is None else horizon_s, loop.dt)
 
 
-def check_index(value: int, what: str) -> int:
-    """``value`` as an int if it is an integer in [0, 2^63) (a seed, a run index), else a one-line ``ValueError``
-    naming ``what``.
-
-    Parameters
-    ----------
-    value : int
-        The value to check.
-    what : str
-        Its name in the error message.
-
-    Returns
-    -------
-    int
-        ``value`` as a Python int.
-    """
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0 or value >= 2**63:
-        raise ValueError(f"{what} must be an integer in [0, 2^63), got {value!r}")
-    return int(value)
-
-
-def check_seed(seed: int) -> int:
-    """:func:`check_index` for a study seed.
-
-    Parameters
-    ----------
-    seed : int
-        The seed to check.
-
-    Returns
-    -------
-    int
-        ``seed`` as a Python int.
-    """
-    return check_index(seed, "seed")
-
-
 # --- memory ----------------------------------------------------------------------------------------------------
 
 
@@ -488,8 +451,6 @@ class StudyResult:
         The loss weight of the input energy [(rad/s)^2/V^2].
     per_run : dict of str to ndarray
         Each per-run column (:mod:`pmsm.loop.columns`), (runs,).
-    summary : dict of str to object
-        The aggregates over the runs.
     wall_s : float
         Wall time of the runs, compilation excluded [s].
     steps_per_s : float
@@ -505,9 +466,20 @@ class StudyResult:
     seed: int
     q: float
     per_run: dict[str, np.ndarray]
-    summary: dict[str, object]
     wall_s: float
     steps_per_s: float
+
+    @cached_property
+    def summary(self) -> dict[str, object]:
+        """The aggregates over the runs (:func:`pmsm.loop.columns.summarize`), computed when first asked for: a
+        study's chunk is stored as rows, and the study summarises each cell's rows once (:mod:`pmsm.studies`).
+
+        Returns
+        -------
+        dict of str to object
+            The cell's record keys (:data:`pmsm.loop.columns.FIGURES`).
+        """
+        return summarize(self.per_run, self.q)
 
     def record(self) -> dict[str, object]:
         """The flat record ``pmsm compare --json`` prints.
@@ -598,14 +570,11 @@ def run_study(
     StudyResult
         The per-run rows and the summary.
     """
-    if not isinstance(runs, int | np.integer) or runs < 1:
-        raise ValueError(f"runs must be a positive integer, got {runs!r}")
-    if not (isinstance(q, int | float) and math.isfinite(q) and q >= 0):
-        raise ValueError(f"q must be a finite number >= 0, got {q!r}")
-    if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if block_size is not None and (not isinstance(block_size, int | np.integer) or not 1 <= block_size <= 4096):
-        raise ValueError(f"block_size must be an integer in [1, 4096], got {block_size!r}")
+    runs = check_count(runs, "runs")
+    q = check_number(q, "q")
+    chunk_size = check_count(chunk_size, "chunk_size")
+    if block_size is not None:
+        block_size = check_count(block_size, "block_size", 1, 4096)
     seed = check_seed(seed)
     if check_index(first_run, "first_run") + runs > 2**63:
         raise ValueError(f"run indices must stay below 2^63, got first_run {first_run} + runs {runs}")
@@ -638,7 +607,6 @@ def run_study(
         seed=seed,
         q=q,
         per_run=per_run,
-        summary=summarize(per_run, q),
         wall_s=wall,
         steps_per_s=float(out[:, METRICS.index("steps")].sum() / wall) if wall > 0 else math.nan,
     )
@@ -732,7 +700,7 @@ def simulate(
     k = kernels(loop.spec)
     traj = np.full((n_steps + 1, len(TRAJECTORY)), np.nan)
     out = np.empty(len(METRICS))
-    k.run_one(*loop.args(n_steps, seed), run, np.zeros(loop.cw_size), out, traj, True)
+    k.run_one(loop.args(n_steps, seed), run, np.zeros(loop.cw_size), out, traj, True)
     row = per_run_rows(out[None, :], np.array([run]), q)
     metrics = {name: float(v[0]) for name, v in row.items() if name != "run"}
     return Trajectory({c: traj[:, j] for j, c in enumerate(TRAJECTORY)}, metrics)
