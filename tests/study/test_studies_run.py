@@ -7,7 +7,8 @@ here: its 5 estimators x 3 controllers on four kinds of truth are 60 closed loop
 one core, while its PI cells (65, on the same truths and estimators) exercise the same study, store and report
 path. The standstill studies drop theirs for the same reason (their load-aware LQ loops are compiled nowhere
 else in the suite), and the load-jump study runs two of its eight scenarios (its 48 cells would compile and
-replay 30 loops, for the same path)."""
+replay 30 loops, for the same path); so does the load IMM extension of the robustness study, PI only.
+studies/pending/ holds study files whose results are not stored yet; they are not run here."""
 
 from __future__ import annotations
 
@@ -23,9 +24,9 @@ from pmsm.studies.store import Store
 ROOT = Path(__file__).resolve().parents[2]
 FIRST_RUNS = 2
 #: Study files whose LQ cells are left out here (module docstring).
-PI_ONLY = ("robustness", "standstill", "standstill_gsf_imm")
+PI_ONLY = ("robustness", "robustness_imm", "standstill", "standstill_gsf_imm")
 #: Study files run here on two of their scenarios (module docstring).
-TWO_SCENARIOS = {"load_jump": '["seed-ptheta-10", "load-step"]'}
+TWO_SCENARIOS = {"load_jump": '["seed-ptheta-10", "load-step"]', "robustness_imm": '["seed-ptheta-10", "load-step"]'}
 
 
 def _pmsm(*args: str) -> subprocess.CompletedProcess:
