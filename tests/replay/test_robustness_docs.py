@@ -72,6 +72,47 @@ def test_tables_are_rendered_from_the_stored_rows(blocks, name, path):
     assert _block(path, name) == blocks[name]
 
 
+@pytest.mark.parametrize(("name", "file"), [("robustness_imm", "robustness_imm")])
+def test_the_extension_stores_are_their_whole_study_files(name, file):
+    """Issue 22's extension: every cell of its study files stored complete, 1,000 runs, with the file's hash."""
+    study = load_study(ROOT / f"studies/{file}.toml")
+    store = ROOT / "docs/results" / name
+    recs, _ = store_records(store)
+    assert {(r["scenario"], r["controller"], r["estimator"]) for r in recs} == {
+        (c.scenario, c.controller, c.estimator) for c in study.cells
+    }
+    assert all(r["runs"] == 1000 and r["seed"] == 0 for r in recs)
+    assert json.loads((store / "manifest.json").read_text())["study_sha256"] == study.sha256
+    assert not (store / "chunks").exists()
+
+
+@pytest.mark.parametrize("name", tables["IMM_BLOCKS"])
+def test_the_extension_tables_are_rendered_from_the_stored_rows(blocks, name):
+    assert name in blocks, f"{name}: a store of the extension is missing"
+    assert _block(DOC, name) == blocks[name]
+
+
+@pytest.mark.parametrize(
+    ("file", "cell"),
+    [("robustness_imm", "load-constant__dual__gsf-imm"), ("robustness_imm", "load-step__pi__ekf-imm")],
+)
+def test_the_extension_study_files_reproduce_stored_rows(file, cell):
+    """The first two runs of an extension cell, as its study file defines it, are bit for bit the stored ones."""
+    study = load_study(ROOT / f"studies/{file}.toml")
+    (task,) = tasks_of(study, cell, [(0, 2)])
+    got, _ = run_chunk(task, 1)
+    t = pq.read_table(ROOT / "docs/results" / file / f"{cell}.parquet")
+    for k in t.column_names:
+        np.testing.assert_array_equal(got[k], t[k].to_numpy()[:2], err_msg=k)
+
+
+def test_the_extension_pairs_with_the_study_run_by_run():
+    """Common random numbers across the stores: a cell of the extension starts its runs where the study's do."""
+    a = pq.read_table(STORE / "load-step__pi__ekf.parquet", columns=["run"])["run"].to_numpy()
+    b = pq.read_table(ROOT / "docs/results/robustness_imm/load-step__pi__gsf-imm.parquet", columns=["run"])
+    np.testing.assert_array_equal(a, b["run"].to_numpy())
+
+
 def test_robustness_figure_exists():
     assert (ROOT / "docs/figures/robustness_loss.png").stat().st_size > 10_000
     assert "(figures/robustness_loss.png)" in RESULTS.read_text()
@@ -260,3 +301,61 @@ def test_the_rerun_record_matches_the_store_and_readme_quotes_it():
     )
     main_job = sum(r["wall_s"] for r in cells if r["controller"] == "pi" and r["estimator"] in ("ekf", "gsf"))
     assert f"(the main job) take about {main_job / 60:.0f} min" in blocks_doc
+
+
+def test_readme_s_estimator_answer_quotes_the_stores():
+    """README's section on the estimator to use is written by hand; its figures are the stores'."""
+    by = tables["extension_records"](ROOT)
+    rec = tables["RECOMMENDED"]
+    text = _flat(README.read_text())
+    section = text[text.index("## The estimator to use") : text.index("## The manual")]
+
+    def out(sc, c, e=rec):
+        return by[(sc, c, e)]["wrong_direction"] + by[(sc, c, e)]["lost_lock"]
+
+    held = ["seed-ptheta-0.01", "seed-ptheta-1", "seed-ptheta-10", "continuous", "load-step", "load-step-2",
+            "mismatch-psi", "mismatch-rs", "reversal", "staircase", "standstill"]  # fmt: skip
+    assert all(out(sc, c) == 0 for sc in held for c in CONTROLLERS)
+    lc, sal = by[("load-constant", "pi", rec)], ("salient", rec)
+    assert f"`load-constant`: {lc['wrong_direction']} of 1,000 runs backwards with PI" in section
+    assert out("load-constant", "pi", "gsf-load") == 0
+    wd = {c: by[(sal[0], c, rec)]["wrong_direction"] for c in CONTROLLERS}
+    assert f"({wd['pi']} with PI, {wd['cautious']} with cautious, none with dual)" in section and wd["dual"] == 0
+    no_load = ["seed-ptheta-0.01", "seed-ptheta-1", "seed-ptheta-10", "continuous", "mismatch-psi", "mismatch-rs",
+               "reversal"]  # fmt: skip
+    ratio = {sc: by[(sc, "pi", rec)]["loss_mean"] / tables["best_baseline"](by, sc)[1] for sc in [*no_load, "salient"]}
+    lo, hi = min(ratio[s] for s in no_load), max(ratio[s] for s in no_load)
+    assert f"{lo:.2f} to {hi:.2f} times the loss of the best single-purpose filter ({ratio['salient']:.2f}" in section
+    step = by[("load-step", "pi", rec)]["loss_mean"] / by[("load-step", "pi", "ekf-load")]["loss_mean"]
+    assert f"it costs {step:.2f} times `ekf-load`'s loss" in section
+    s0 = {c: by[("seed-ptheta-0.01", c, rec)]["loss_mean"] for c in CONTROLLERS}
+    assert f"({s0['dual']:.0f} against PI's {s0['pi']:.0f} on `seed-ptheta-0.01`)" in section
+    scenarios = list(dict.fromkeys(k[0] for k in by))
+    dual_best = [sc for sc in scenarios if min(CONTROLLERS, key=lambda c: by[(sc, c, rec)]["loss_mean"]) == "dual"]
+    assert 2 * len(dual_best) > len(scenarios)  # "on most truths"
+    assert by[("inverter", "dual", rec)]["wrong_direction"] == 1000  # "under uncompensated dead time ... every run"
+
+
+def test_the_extension_s_reading_quotes_the_stores():
+    by = tables["extension_records"](ROOT)
+    text = _flat(DOC.read_text())
+    assert f"({by[('seed-ptheta-10', 'pi', 'ekf-imm')]['wrong_direction']} of 1,000 PI runs backwards on" in text
+    assert f"({by[('load-constant', 'pi', 'ekf-imm')]['wrong_direction']} of 1,000 with PI on `load-constant`)" in text
+    assert by[("inverter", "dual", "gsf-imm")]["wrong_direction"] == 1000
+    assert all(by[("inverter", "dual", e)]["wrong_direction"] == 1000 for e in ESTIMATORS)
+
+
+def test_the_hand_written_summaries_of_the_extension_hold():
+    """docs/results.md's and docs/load.md's sentences on the 1,000-run extension, against the store."""
+    by = tables["extension_records"](ROOT)
+    rec = tables["RECOMMENDED"]
+    scenarios = list(dict.fromkeys(r["scenario"] for r in store_records(STORE)[0]))
+    held = [s for s in scenarios if all(by[(s, c, rec)]["wrong_direction"] + by[(s, c, rec)]["lost_lock"] == 0
+                                         for c in CONTROLLERS)]  # fmt: skip
+    assert len(scenarios) == 13 and len(held) == 10
+    assert set(scenarios) - set(held) == {"inverter", "load-constant", "salient"}
+    assert all(by[("inverter", c, rec)]["wrong_direction"] == 0 for c in ("pi", "cautious"))
+    assert "keeps every run on ten of them with every controller" in _flat(RESULTS.read_text())
+    load = _flat((ROOT / "docs/load.md").read_text())
+    lc, sal = by[("load-constant", "pi", rec)]["wrong_direction"], by[("salient", "pi", rec)]["wrong_direction"]
+    assert f"loses {lc} of 1,000 PI runs on `load-constant` and {sal} on `salient`" in load
