@@ -336,9 +336,7 @@ def run_parallel(
     bounds = np.linspace(0, n, threads + 1).astype(int)
     with ThreadPoolExecutor(max_workers=threads) as pool:
         futures = [
-            pool.submit(fn, la, runs[lo:hi], *extra, out[lo:hi])
-            for lo, hi in itertools.pairwise(bounds)
-            if hi > lo
+            pool.submit(fn, la, runs[lo:hi], *extra, out[lo:hi]) for lo, hi in itertools.pairwise(bounds) if hi > lo
         ]
         for f in futures:
             f.result()
