@@ -4,8 +4,9 @@ another cell's loop (the README baseline's ``oracle`` cells once held PI's runs)
 
 Reduced size: the first two runs of every cell. The robustness study's grid also drops its LQ controllers
 here: its 5 estimators x 3 controllers on four kinds of truth are 60 closed loops to compile, about 20 min of
-one core, while its PI cells (65, on the same truths and estimators) exercise the same study, store and report
-path. The standstill studies drop theirs for the same reason (their load-aware LQ loops are compiled nowhere
+one core. Its PI cells on all thirteen scenarios still took 500 s of the suite (CI's slowest test), so it runs
+two scenarios, one ideal and one with inverter stages (10 cells), which exercise the same study, store and
+report path. The standstill studies drop theirs for the same reason (their load-aware LQ loops are compiled nowhere
 else in the suite), and the load-jump study runs two of its eight scenarios (its 48 cells would compile and
 replay 30 loops, for the same path); so does the load IMM extension of the robustness study, PI only.
 studies/pending/ holds study files whose results are not stored yet; they are not run here."""
@@ -26,7 +27,11 @@ FIRST_RUNS = 2
 #: Study files whose LQ cells are left out here (module docstring).
 PI_ONLY = ("robustness", "robustness_imm", "standstill", "standstill_gsf_imm")
 #: Study files run here on two of their scenarios (module docstring).
-TWO_SCENARIOS = {"load_jump": '["seed-ptheta-10", "load-step"]', "robustness_imm": '["seed-ptheta-10", "load-step"]'}
+TWO_SCENARIOS = {
+    "load_jump": '["seed-ptheta-10", "load-step"]',
+    "robustness": '["seed-ptheta-10", "inverter"]',
+    "robustness_imm": '["seed-ptheta-10", "load-step"]',
+}
 
 
 def _pmsm(*args: str) -> subprocess.CompletedProcess:
